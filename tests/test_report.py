@@ -254,7 +254,7 @@ def test_page_has_models_checks_and_configuration(full: tuple[Store, int, Path])
     config = dict(page.tables["config-table"][1:])
     assert config["law"] == "paper" and config["cutoff_hz"] == "None" and config["runs"] == "3"
     assert config["gain"] == "1.0" and config["poles"] == "-3.0, -3.0"
-    assert page.tables["failed-table"][1:] == []
+    assert page.tables["failed-table"][1:] == [["none"]]  # an empty table says so
     assert page.items == [] and "Nothing: every configured iteration" in index.read_text()
 
 
@@ -306,3 +306,136 @@ def test_cli_report_prints_the_page_and_exits_2_on_unknown_id(
     result = runner.invoke(app, ["report", "99", "--store", str(store), "--out", str(out)])
     assert result.exit_code == 2
     assert "no campaign 99" in result.stderr
+
+
+# --- the figures' data, read back --------------------------------------------------
+
+
+def sidecar(index: Path, stem: str) -> dict:
+    import json
+
+    return json.loads((index.parent / f"{stem}.json").read_text(encoding="utf-8"))
+
+
+def test_force_figure_draws_iterations_0_1_2_and_last_from_the_store(
+    full: tuple[Store, int, Path],
+) -> None:
+    store, cid, index = full
+    data = sidecar(index, "force_time_spool_thumb")
+    runs = store.iterations(cid)[("spool", "thumb")]
+    for j in (0, 1, 2, 4):
+        force = np.array([runs[r][j].force for r in runs])
+        assert_allclose(data[f"iteration_{j}_force_mean_n"]["y"], force.mean(axis=0), rtol=1e-12)
+        assert_allclose(data[f"iteration_{j}_force_band_n"]["low"], force.min(axis=0))
+        assert_allclose(data[f"iteration_{j}_force_band_n"]["high"], force.max(axis=0))
+        assert_allclose(data[f"iteration_{j}_reference_n"]["y"], REFERENCE_N)
+        assert_allclose(data[f"iteration_{j}_force_mean_n"]["x"], DT * np.arange(N))
+    assert "iteration_3_force_mean_n" not in data
+
+
+def test_feedforward_figure_is_the_stored_feedforward(full: tuple[Store, int, Path]) -> None:
+    store, cid, index = full
+    data = sidecar(index, "feedforward_dowel_thumb")
+    runs = store.iterations(cid)[("dowel", "thumb")]
+    for j in range(5):
+        uf = np.array([runs[r][j].feedforward for r in runs])
+        assert_allclose(data[f"iteration_{j}_mean_n"]["y"], uf.mean(axis=0), rtol=1e-12)
+    assert_allclose(data["iteration_0_mean_n"]["y"], 0.0)
+    assert np.max(np.abs(data["iteration_1_mean_n"]["y"])) > 1.0  # it learned something
+
+
+def test_loop_figure_shows_s_t_loop_gain_and_the_design_margins(
+    full: tuple[Store, int, Path],
+) -> None:
+    store, cid, index = full
+    data = sidecar(index, "loop_spool_thumb")
+    design = store.design(cid, "spool", "thumb")
+    assert design is not None
+    f = np.array(data["loop_gain_db"]["x"])
+    z = np.exp(2j * np.pi * f * DT)
+    P = np.polyval(P_NUM, z) / np.polyval(P_DEN, z)
+    C = np.polyval(design.C[0], z) / np.polyval(design.C[1], z)
+    assert_allclose(data["loop_gain_db"]["y"], 20 * np.log10(np.abs(P * C)), atol=1e-9)
+    assert_allclose(data["S_db"]["y"], 20 * np.log10(np.abs(1 / (1 + P * C))), atol=1e-9)
+    assert_allclose(data["T_db"]["y"], 20 * np.log10(np.abs(P * C / (1 + P * C))), atol=1e-9)
+    margins = data["margins"]
+    checks = design.checks
+    assert_allclose(margins["phase_margin_deg"], checks["phase_margin_deg"], rtol=1e-9)
+    assert_allclose(margins["gain_margin_db"], 20 * np.log10(checks["gain_margin"]), rtol=1e-9)
+    assert_allclose(margins["gain_crossover_hz"], checks["gain_crossover_rad_s"] / (2 * np.pi))
+    # The loop gain crosses 0 dB where the phase margin is marked.
+    assert_allclose(
+        np.interp(margins["gain_crossover_hz"], f, data["loop_gain_db"]["y"]), 0.0, atol=0.05
+    )
+    assert margins["peak_sensitivity"] == pytest.approx(
+        np.max(10 ** (np.array(data["S_db"]["y"]) / 20))
+    )
+
+
+def test_error_norm_figure_has_the_prediction_and_they_agree(
+    full: tuple[Store, int, Path],
+) -> None:
+    store, cid, index = full
+    data = sidecar(index, "error_norm_spool_thumb")
+    stats = [s for s in store.iteration_stats(cid) if s.object == "spool"]
+    assert_allclose(data["measured_mean_n"]["y"], [s.mean for s in stats])
+    # Iteration 0 is predicted from its own measured mean error, plus the noise.
+    e0 = np.array([r[0].error for r in store.iterations(cid)[("spool", "thumb")].values()])
+    predicted = data["predicted_n"]["y"]
+    assert predicted[0] > np.linalg.norm(e0.mean(axis=0))
+    assert_allclose(predicted[0], np.linalg.norm(e0.mean(axis=0)), rtol=0.01)
+    # From iteration 1 the prediction is the unreachable 10 N step of T's delay.
+    assert_allclose(predicted[1:], REFERENCE_N * math.sqrt(2), rtol=0.03)
+    assert data["last"]["agree"] and data["noise_floor_n"] == pytest.approx(NOISE_N * math.sqrt(N))
+    assert "Measurement and analysis disagree" not in index.read_text(encoding="utf-8")
+
+
+def test_a_disagreeing_prediction_is_said_on_the_figure_and_the_page(tmp_path: Path) -> None:
+    """Grasps whose feedforward never reaches the force (a hand that ignores it)."""
+    config = CampaignConfig(
+        backend="lti", objects=["spool"], runs=2, iterations=3, samples=N, gain=1.0, cutoff_hz=None
+    )
+    with Store(tmp_path / "s.sqlite") as store:
+        cid = write_campaign(store, config, stored={"spool": 1})
+        first = store.iterations(cid)[("spool", "thumb")]
+        for run, its in first.items():
+            for j in (1, 2, 3):
+                it = its[0]
+                store.save_iteration(
+                    cid,
+                    Iteration(
+                        "spool",
+                        "thumb",
+                        run,
+                        j,
+                        it.time_s,
+                        it.reference,
+                        it.force,
+                        it.servo,
+                        it.feedforward,
+                        it.error,
+                    ),
+                )
+        index = write_report(store, cid, tmp_path / "report")
+    data = sidecar(index, "error_norm_spool_thumb")
+    assert not data["last"]["agree"] and data["last"]["ratio"] > 1.5
+    page = read_page(index)
+    assert any("the linear analysis does not explain" in item for item in page.items)
+    assert "Measurement and analysis disagree" in index.read_text(encoding="utf-8")
+
+
+def test_sidecar_is_what_the_figure_draws(full: tuple[Store, int, Path]) -> None:
+    from graspilc import report as rp
+
+    store, cid, _ = full
+    collected = rp._collect(store, cid)
+    for kind in ("force_time", "loop", "error_norm"):
+        data: dict = {}
+        fig, _ = rp._MAKERS[kind](collected.pairs[0], collected, data)
+        drawn = [(line.get_xdata(), line.get_ydata()) for ax in fig.axes for line in ax.lines]
+        series = [v for v in data.values() if isinstance(v, dict) and "y" in v]
+        assert series
+        for s in series:
+            assert any(np.array_equal(x, s["x"]) and np.array_equal(y, s["y"]) for x, y in drawn), (
+                kind
+            )

@@ -537,17 +537,26 @@ def runs_show(
 @runs_app.command("export")
 def runs_export(
     campaign_id: int = typer.Argument(..., metavar="ID", help=ID_HELP),
-    format: str = typer.Option("csv", "--format", help="csv or parquet (needs pyarrow)."),
+    format: str = typer.Option(
+        "csv", "--format", help="csv, parquet (needs pyarrow) or mat (MATLAB, everything)."
+    ),
+    what: str = typer.Option(
+        "iterations", "--what", help="iterations (one row per sample), models or designs."
+    ),
     out: str | None = typer.Option(
-        None, "--out", help="Output file (default: campaign-ID.FORMAT in the current folder)."
+        None,
+        "--out",
+        help="Output file (default: campaign-ID[-WHAT].FORMAT in the current folder).",
     ),
     store: str | None = typer.Option(None, "--store", help=STORE_HELP),
 ) -> None:
-    """Export a campaign in long form: one row per sample."""
+    """Export a campaign: samples in long form, models, designs, or all as a .mat file."""
+    from graspilc.export import export
+
+    suffix = "" if what == "iterations" or format == "mat" else f"-{what}"
+    default = f"campaign-{campaign_id}{suffix}.{format}"
     with _open_store(store) as db:
-        path = run_or_fail(
-            lambda: db.export(campaign_id, out or f"campaign-{campaign_id}.{format}", format)
-        )
+        path = run_or_fail(lambda: export(db, campaign_id, out or default, format, what))
     console.print(f"wrote {path}", highlight=False)
 
 

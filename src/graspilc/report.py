@@ -11,14 +11,27 @@ object and finger the figures are, named ``{kind}_{object}_{finger}.png`` / ``.s
 ``bode``
     Magnitude (dB) and phase (degrees) of the plant P and the controller C up to the
     Nyquist frequency (Hz).
+``loop``
+    Sensitivity S, complementary sensitivity T and loop gain P·C of the design (dB), the
+    loop's phase below, with the gain and phase margins marked at their crossovers.
 ``convergence``
     The convergence bound of the campaign's learning law, analysed with the stored
     design's closed loop T as the true loop (:func:`graspilc.ilc.analyze`).
+``force_time``
+    Measured force against the reference (N) over time (s) for iterations 0, 1, 2 and
+    the last one: mean over the ``ok`` runs with the min-max band.
+``feedforward``
+    The learned feedforward u^f (N) over time, mean over runs, one line per iteration.
 ``error_time``
     Mean tracking error (N) over time (s) for iterations 0, 1 and 2, with the min-max
     band over the learning runs (``ok`` iterations only).
 ``error_norm``
-    Mean error norm ``||e||_2`` (N) per iteration with the min-max band over runs.
+    Mean error norm ``||e||_2`` (N) per iteration with the min-max band over runs, and
+    the norm the convergence analysis predicts from the measured iteration 0 (with the
+    sensor noise); a visible warning when measurement and prediction disagree.
+
+Next to every figure a ``stem.json`` holds the arrays it draws (written by the same
+calls that draw them), so the figures can be checked and re-plotted from data.
 
 The page also has tables of the error norms per iteration (as
 :meth:`Store.iteration_stats` computes them, with the reduction from iteration 0), the
@@ -30,6 +43,7 @@ allows, and a list of what is missing.
 from __future__ import annotations
 
 import html
+import json
 import math
 import re
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -44,7 +58,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from graspilc import campaign, ilc
+from graspilc import campaign, ilc, youla
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import DataError, GraspilcError, StoreError
 from graspilc.lti import freq_response, make_tf
@@ -62,11 +76,24 @@ from graspilc.sysid import ArxModel
 
 Array = npt.NDArray[np.float64]
 
-FIGURE_KINDS: tuple[str, ...] = ("fit", "bode", "convergence", "error_time", "error_norm")
+FIGURE_KINDS: tuple[str, ...] = (
+    "fit",
+    "bode",
+    "loop",
+    "convergence",
+    "force_time",
+    "feedforward",
+    "error_time",
+    "error_norm",
+)
 """Figures drawn per object and finger, in page order; files ``{kind}_{object}_{finger}``."""
 
 TIME_ITERATIONS: tuple[int, ...] = (0, 1, 2)
-"""Iterations shown in the error-over-time figure."""
+"""Iterations shown in the error-over-time figure (the force figure adds the last)."""
+
+DISAGREE_RATIO = 1.5
+"""Measured and predicted error norm at the last iteration disagree when their ratio is
+above this (or below its inverse): then the figure and the page say so."""
 
 STYLE: dict[str, Any] = {
     "figure.figsize": (7.0, 3.8),
@@ -99,6 +126,7 @@ figure { margin: 1rem 0 2rem; }
 figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.9rem; color: #444; }
 .missing li { color: #8a4b00; }
+.disagree li { color: #b00020; font-weight: bold; }
 code { font-size: 0.85rem; }
 """
 
@@ -140,6 +168,7 @@ class _Report:
     run_info: list[RunInfo]
     figures: dict[tuple[str, str], list[_Figure]] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
+    disagreements: list[str] = field(default_factory=list)
 
 
 def _names(values: Iterable[Any]) -> list[str]:
@@ -246,11 +275,52 @@ def _new_figure(rows: int = 1, height: float | None = None) -> tuple[Figure, lis
     return fig, list(axes)
 
 
-def _save(fig: Figure, folder: Path, stem: str) -> None:
-    """Write ``stem.png`` and ``stem.svg`` and release the figure."""
+Sidecar = dict[str, Any]
+"""The arrays a figure draws, by series name, as written to ``stem.json``."""
+
+
+def _line(ax: Axes, data: Sidecar, name: str, x: Any, y: Any, *args: Any, **kw: Any) -> None:
+    """Plot one line and record exactly the arrays drawn under ``name``."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    ax.plot(x, y, *args, **kw)
+    data[name] = {"x": x, "y": y}
+
+
+def _band(
+    ax: Axes, data: Sidecar, name: str, x: Any, low: Any, high: Any, color: Any, **kw: Any
+) -> None:
+    """Shade a min-max band and record the arrays drawn under ``name``."""
+    x, low, high = (np.asarray(v, dtype=float) for v in (x, low, high))
+    ax.fill_between(x, low, high, color=color, alpha=_BAND_ALPHA, linewidth=0, **kw)
+    data[name] = {"x": x, "low": low, "high": high}
+
+
+def _jsonable(value: Any) -> Any:
+    """Arrays to lists, NaN and infinities to None (strict JSON)."""
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer | np.bool_):
+        return value.item()
+    return value
+
+
+def write_sidecar(path: Path, data: Sidecar) -> None:
+    """Write a figure's data as strict JSON (NaN as null)."""
+    path.write_text(json.dumps(_jsonable(data), indent=1, allow_nan=False), encoding="utf-8")
+
+
+def _save(fig: Figure, folder: Path, stem: str, data: Sidecar) -> None:
+    """Write ``stem.png``, ``stem.svg`` and ``stem.json`` and release the figure."""
     try:
         fig.savefig(folder / f"{stem}.png", metadata={"Software": None})
         fig.savefig(folder / f"{stem}.svg", metadata={"Date": None})
+        write_sidecar(folder / f"{stem}.json", data)
     finally:
         if fig.canvas.manager is not None:  # created through pyplot
             import matplotlib.pyplot as plt
@@ -259,7 +329,7 @@ def _save(fig: Figure, folder: Path, stem: str) -> None:
         fig.clear()
 
 
-def _fit_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
+def _fit_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
     model = p.model
     assert model is not None
     theta = model.theta
@@ -278,39 +348,138 @@ def _fit_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
     t = model.dt * np.arange(model.y.size)
     fits = ", ".join(f"{k.replace('_', '-')} {v:.1f} %" for k, v in model.fit.items())
     fig, (ax, ax_u) = _new_figure(2, 4.6)
-    ax.plot(t, model.y, color="0.25", label="measured force")
-    ax.plot(t, simulated, color="C3", linestyle="--", label=f"model, simulated (fit: {fits})")
+    _line(ax, data, "measured_force_n", t, model.y, color="0.25", label="measured force")
+    _line(
+        ax,
+        data,
+        "simulated_force_n",
+        t,
+        simulated,
+        color="C3",
+        linestyle="--",
+        label=f"model, simulated (fit: {fits})",
+    )
     ax.set_ylabel("force (N)")
     ax.set_title(f"{p.label}: identification fit, ARX(2, 2, 1)")
     ax.legend(loc="best")
     ax_u.step(t, model.u, where="post", color="C0")
+    data["servo_deg"] = {"x": t, "y": model.u}
     ax_u.set_ylabel("servo (deg)")
     ax_u.set_xlabel("time from contact (s)")
     return fig, f"Measured force and the model's free-run simulation ({fits})."
 
 
-def _bode_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
+def _frequencies_hz(dt: float) -> Array:
+    """Log-spaced grid from 0.01 Hz to the Nyquist frequency (Hz)."""
+    return np.logspace(-2, np.log10(0.5 / dt), 600)
+
+
+def _bode_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
     dt = (p.model or p.design).dt  # type: ignore[union-attr]
     nyquist_hz = 0.5 / dt
-    f_hz = np.logspace(-2, np.log10(nyquist_hz), 600)
+    f_hz = _frequencies_hz(dt)
     systems = []
     if p.model is not None:
-        systems.append(("P, plant (N/deg)", make_tf(p.model.num, p.model.den, p.model.dt), "C0"))
+        systems.append(("P", "P, plant (N/deg)", make_tf(p.model.num, p.model.den, p.model.dt)))
     if p.design is not None:
-        systems.append(("C, controller (deg/N)", make_tf(*p.design.C, p.design.dt), "C3"))
+        systems.append(("C", "C, controller (deg/N)", make_tf(*p.design.C, p.design.dt)))
     fig, (ax_m, ax_p) = _new_figure(2, 5.0)
-    for label, G, color in systems:
+    for (name, label, G), color in zip(systems, ("C0", "C3"), strict=False):
         g = freq_response(G, 2 * np.pi * f_hz)
-        ax_m.semilogx(f_hz, 20 * np.log10(np.abs(g)), color=color, label=label)
-        ax_p.semilogx(f_hz, np.degrees(np.unwrap(np.angle(g))), color=color, label=label)
+        _line(
+            ax_m,
+            data,
+            f"{name}_magnitude_db",
+            f_hz,
+            20 * np.log10(np.abs(g)),
+            color=color,
+            label=label,
+        )
+        _line(
+            ax_p,
+            data,
+            f"{name}_phase_deg",
+            f_hz,
+            np.degrees(np.unwrap(np.angle(g))),
+            color=color,
+            label=label,
+        )
+    for ax in (ax_m, ax_p):
+        ax.set_xscale("log")
     ax_m.set_ylabel("magnitude (dB)")
     ax_m.set_title(f"{p.label}: Bode plot (Nyquist frequency {nyquist_hz:.2f} Hz)")
     ax_m.legend(loc="best")
     ax_p.set_ylabel("phase (deg)")
     ax_p.set_xlabel("frequency (Hz)")
     ax_p.set_xlim(f_hz[0], nyquist_hz)
-    shown = " and ".join(label.split(",")[0] for label, _, _ in systems)
+    shown = " and ".join(name for name, _, _ in systems)
     return fig, f"Frequency response of {shown} up to the Nyquist frequency {nyquist_hz:.2f} Hz."
+
+
+def _loop_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
+    assert p.model is not None and p.design is not None
+    dt = p.design.dt
+    P = make_tf(p.model.num, p.model.den, p.model.dt)
+    C = make_tf(*p.design.C, dt)
+    f_hz = _frequencies_hz(dt)
+    w = 2 * np.pi * f_hz
+    loop = freq_response(P, w) * freq_response(C, w)
+    S, T = 1.0 / (1.0 + loop), loop / (1.0 + loop)
+    m = youla.margins(P, C)
+    fig, (ax_m, ax_p) = _new_figure(2, 5.4)
+    db = lambda g: 20 * np.log10(np.abs(g))  # noqa: E731
+    _line(ax_m, data, "loop_gain_db", f_hz, db(loop), color="C0", label="loop gain P·C")
+    _line(ax_m, data, "S_db", f_hz, db(S), color="C3", label="S = 1/(1 + PC)")
+    _line(ax_m, data, "T_db", f_hz, db(T), color="C2", label="T = PC/(1 + PC)")
+    ax_m.axhline(0.0, color="0.4", lw=0.8)
+    phase = np.degrees(np.unwrap(np.angle(loop)))
+    _line(ax_p, data, "loop_phase_deg", f_hz, phase, color="C0", label="phase of P·C")
+    # Unwrapping may put the phase crossover at -180 - 360 k: mark the branch drawn.
+    branch = -180.0 + 360.0 * np.round((np.interp(m.gain_crossover_rad_s, w, phase) + 180) / 360)
+    ax_p.axhline(branch, color="0.4", lw=0.8, ls="--")
+    ms = float(np.max(np.abs(S)))
+    marks: dict[str, float] = {"peak_sensitivity": ms, "peak_sensitivity_db": 20 * math.log10(ms)}
+    notes = [f"peak |S| = {ms:.3g} ({20 * math.log10(ms):.1f} dB)"]
+    if math.isfinite(m.gain_crossover_rad_s) and m.gain_crossover_rad_s > 0:
+        fc = m.gain_crossover_rad_s / (2 * np.pi)
+        phase_c = float(np.interp(fc, f_hz, phase))
+        ax_m.plot([fc], [0.0], "o", color="k")
+        ax_p.vlines(fc, branch, phase_c, color="k", lw=2.0)
+        ax_p.annotate(
+            f"phase margin {m.phase_margin_deg:.1f}°",
+            (fc, phase_c),
+            textcoords="offset points",
+            xytext=(6, 6),
+        )
+        marks |= {"gain_crossover_hz": fc, "phase_margin_deg": m.phase_margin_deg}
+        notes.append(f"phase margin {m.phase_margin_deg:.1f}° at {fc:.3g} Hz")
+    if math.isfinite(m.gain_margin) and math.isfinite(m.phase_crossover_rad_s):
+        fp = m.phase_crossover_rad_s / (2 * np.pi)
+        gain_p = float(np.interp(fp, f_hz, db(loop)))
+        ax_m.vlines(fp, gain_p, 0.0, color="k", lw=2.0)
+        ax_m.annotate(
+            f"gain margin {20 * math.log10(m.gain_margin):.1f} dB",
+            (fp, gain_p),
+            textcoords="offset points",
+            xytext=(-120, -12),
+        )
+        marks |= {"phase_crossover_hz": fp, "gain_margin_db": 20 * math.log10(m.gain_margin)}
+        notes.append(f"gain margin {20 * math.log10(m.gain_margin):.1f} dB at {fp:.3g} Hz")
+    else:
+        notes.append("gain margin infinite (the phase of P·C never crosses -180°)")
+    data["margins"] = marks
+    for ax in (ax_m, ax_p):
+        ax.set_xscale("log")
+    ax_m.set_ylabel("magnitude (dB)")
+    ax_m.set_title(f"{p.label}: loop shapes of the design")
+    ax_m.legend(loc="lower left")
+    ax_p.set_ylabel("phase (deg)")
+    ax_p.set_xlabel("frequency (Hz)")
+    ax_p.set_xlim(f_hz[0], f_hz[-1])
+    return fig, (
+        "Sensitivity S, complementary sensitivity T and loop gain P·C of the identified "
+        "plant with the designed C; " + "; ".join(notes) + "."
+    )
 
 
 def _ok_errors(p: _Pair, iteration: int) -> list[Iteration]:
@@ -321,37 +490,52 @@ def _ok_errors(p: _Pair, iteration: int) -> list[Iteration]:
     ]
 
 
-def _error_time_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
+def _stack(p: _Pair, report: _Report, j: int, field_name: str, what: str) -> tuple[Array, Array]:
+    """Time (s) and the ``ok`` runs' arrays of iteration j, cut to the shortest run."""
+    its = _ok_errors(p, j)
+    if not its:
+        raise DataError(f"{p.label}: no ok iteration {j} stored")
+    n = min(it.n_samples for it in its)
+    if any(it.n_samples != n for it in its):
+        report.missing.append(
+            f"{p.label}: iteration {j} runs have different lengths, the {what} figure shows "
+            f"their first {n} samples"
+        )
+    return its[0].time_s[:n], np.array([getattr(it, field_name)[:n] for it in its])
+
+
+def _last_ok(p: _Pair) -> int | None:
+    done = [j for j in {j for runs in p.runs.values() for j in runs} if _ok_errors(p, j)]
+    return max(done) if done else None
+
+
+def _error_time_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
     fig, (ax,) = _new_figure()
     shown = []
     for color, j in enumerate(TIME_ITERATIONS):
-        its = _ok_errors(p, j)
-        if not its:
+        if not _ok_errors(p, j):
             report.missing.append(
                 f"{p.label}: no ok iteration {j} stored, the error-over-time figure leaves it out"
             )
             continue
-        n = min(it.n_samples for it in its)
-        if any(it.n_samples != n for it in its):
-            report.missing.append(
-                f"{p.label}: iteration {j} runs have different lengths, the "
-                f"error-over-time figure shows their first {n} samples"
-            )
-        errors = np.array([it.error[:n] for it in its])
-        t = its[0].time_s[:n]
-        ax.fill_between(
+        t, errors = _stack(p, report, j, "error", "error-over-time")
+        _band(
+            ax,
+            data,
+            f"iteration_{j}_band_n",
             t,
             errors.min(axis=0),
             errors.max(axis=0),
-            color=f"C{color}",
-            alpha=_BAND_ALPHA,
-            linewidth=0,
+            f"C{color}",
         )
-        ax.plot(
+        _line(
+            ax,
+            data,
+            f"iteration_{j}_mean_n",
             t,
             errors.mean(axis=0),
             color=f"C{color}",
-            label=f"iteration {j}: mean of {len(its)} run(s), band min-max",
+            label=f"iteration {j}: mean of {len(errors)} run(s), band min-max",
         )
         shown.append(j)
     if not shown:
@@ -369,17 +553,195 @@ def _error_time_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
     )
 
 
-def _error_norm_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
+def _force_time_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
+    last = _last_ok(p)
+    if last is None:
+        raise DataError(f"{p.label}: expected an ok iteration, found none")
+    wanted = sorted({*(j for j in TIME_ITERATIONS if j <= last), last})
+    shown = [j for j in wanted if _ok_errors(p, j)]
+    width, _ = STYLE["figure.figsize"]
+    fig = Figure(figsize=(width, 5.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    rows = (len(shown) + 1) // 2
+    axes = fig.subplots(
+        rows, 2 if len(shown) > 1 else 1, sharex=True, sharey=True, squeeze=False
+    ).ravel()
+    for k, (ax, j) in enumerate(zip(axes, shown, strict=False)):
+        t, force = _stack(p, report, j, "force", "force")
+        _, ref = _stack(p, report, j, "reference", "force")
+        _line(
+            ax,
+            data,
+            f"iteration_{j}_reference_n",
+            t,
+            ref.mean(axis=0),
+            color="k",
+            linestyle="--",
+            lw=1.0,
+            label="reference r",
+        )
+        _band(
+            ax,
+            data,
+            f"iteration_{j}_force_band_n",
+            t,
+            force.min(axis=0),
+            force.max(axis=0),
+            f"C{k}",
+        )
+        _line(
+            ax,
+            data,
+            f"iteration_{j}_force_mean_n",
+            t,
+            force.mean(axis=0),
+            color=f"C{k}",
+            label=f"force y, mean of {len(force)}",
+        )
+        ax.set_title(f"iteration {j}" + (" (last)" if j == last else ""))
+        ax.legend(loc="lower right", fontsize=8)
+    for ax in axes[len(shown) :]:
+        ax.set_visible(False)
+    for ax in axes[-2:]:
+        ax.set_xlabel("time (s)")
+    for ax in axes[::2]:
+        ax.set_ylabel("force (N)")
+    absent = [j for j in wanted if j not in shown]
+    if absent:
+        report.missing.append(
+            f"{p.label}: no ok iteration {_ranges(absent)} stored, the force figure leaves it out"
+        )
+    fig.suptitle(f"{p.label}: force against reference")
+    return fig, (
+        f"Measured fingertip force against the reference for iteration(s) "
+        f"{', '.join(map(str, shown))}: mean over the ok runs, the band spans min and max."
+    )
+
+
+def _feedforward_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
+    last = _last_ok(p)
+    if last is None:
+        raise DataError(f"{p.label}: expected an ok iteration, found none")
+    fig, (ax,) = _new_figure()
+    cmap = matplotlib.colormaps["viridis"]
+    shown = [j for j in range(last + 1) if _ok_errors(p, j)]
+    for j in shown:
+        t, uf = _stack(p, report, j, "feedforward", "feedforward")
+        color = cmap(j / max(last, 1))
+        if j == last:
+            _band(ax, data, f"iteration_{j}_band_n", t, uf.min(axis=0), uf.max(axis=0), color)
+        _line(
+            ax,
+            data,
+            f"iteration_{j}_mean_n",
+            t,
+            uf.mean(axis=0),
+            color=color,
+            label=f"iteration {j}",
+        )
+    ax.axhline(0.0, color="0.5", linewidth=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("feedforward u$^f$ (N)")
+    ax.set_title(f"{p.label}: learned feedforward over iterations")
+    ax.legend(loc="best", ncols=2, fontsize=8)
+    return fig, (
+        "The feedforward u^f each grasp applied, mean over the ok runs, for iterations "
+        f"{_ranges(shown)} (iteration 0 applies none); the band spans the runs at the last one."
+    )
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Error norms the convergence analysis predicts for a stored campaign (N).
+
+    Attributes
+    ----------
+    iterations : ndarray
+        Iterations 0..K.
+    noise_free_n : ndarray
+        ``||e_j||`` of the analysis from the measured mean error of iteration 0.
+    with_noise_n : ndarray
+        Expected ``sqrt(E||e_j||²)`` with the sensor noise σ: it enters the error through
+        ``I - T`` and the learning through the law (zero when σ is unknown).
+    noise_std_n : float or None
+        σ (N) used; None when the backend's is unknown (a real hand).
+    floor_n : float
+        ``σ √N``, the irreducible noise floor (nan when σ is unknown).
+    """
+
+    iterations: Array
+    noise_free_n: Array
+    with_noise_n: Array
+    noise_std_n: float | None
+    floor_n: float
+
+
+def _noise_std(config: CampaignConfig) -> float | None:
+    """The campaign's sensor noise (N): configured, a simulated backend's, or unknown."""
+    if config.noise_n is not None:
+        return config.noise_n
+    if config.backend in ("mujoco", "lti"):
+        from graspilc.hands.mujoco import FSR_NOISE_STD_N
+
+        return FSR_NOISE_STD_N
+    return None
+
+
+def predict(p: _Pair, report: _Report, last: int) -> Prediction:
+    """The analysis' error norm per iteration, on the identified plant with the design."""
+    if p.model is None or p.design is None:
+        raise DataError(f"{p.label}: a prediction needs the identified model and the design")
+    config = make_config(report.info.config, f"campaign {report.info.id}")
+    _, errors = _stack(p, report, 0, "error", "error-norm")
+    _, ref = _stack(p, report, 0, "reference", "error-norm")
+    n = errors.shape[1]
+    if n != config.samples:
+        raise DataError(
+            f"{p.label}: iteration 0 has {n} samples, the configuration {config.samples}; "
+            "the analysis is lifted over the configured trial"
+        )
+    law, _ = _law(config, p.design)
+    C = make_tf(*p.design.C, p.design.dt)
+    a = ilc.analyze(law, ilc.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C), n)
+    e = a.predicted_errors(ref.mean(axis=0), last, initial_error=errors.mean(axis=0))
+    sigma = _noise_std(config)
+    # Noise n on the reading reaches e as -(I - T) n and the next feedforward through G.
+    W = np.eye(n) - a.T
+    B = a.G @ W
+    X = np.zeros((n, n))
+    noise = np.empty(last + 1)
+    for j in range(last + 1):
+        noise[j] = np.trace(a.T @ X @ a.T.T) + np.sum(W * W)
+        X = a.M @ X @ a.M.T + B @ B.T
+    s2 = 0.0 if sigma is None else sigma**2
+    norms = np.linalg.norm(e, axis=1)
+    return Prediction(
+        np.arange(last + 1.0),
+        norms,
+        np.sqrt(norms**2 + s2 * noise),
+        sigma,
+        math.nan if sigma is None else sigma * math.sqrt(n),
+    )
+
+
+def _error_norm_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
     stats = p.stats
     if not any(s.runs for s in stats):
         raise DataError(f"{p.label}: expected at least one ok iteration, found none")
-    k = np.array([s.iteration for s in stats])
+    k = np.array([s.iteration for s in stats], dtype=float)
     mean, low, high = (np.array([getattr(s, a) for s in stats]) for a in ("mean", "min", "max"))
     fig, (ax,) = _new_figure()
-    ax.fill_between(
-        k, low, high, color="C0", alpha=_BAND_ALPHA, linewidth=0, label="min-max over runs"
+    _band(ax, data, "measured_band_n", k, low, high, "C0", label="min-max over runs")
+    _line(
+        ax,
+        data,
+        "measured_mean_n",
+        k,
+        mean,
+        color="C0",
+        marker="o",
+        label="measured, mean over ok runs",
     )
-    ax.plot(k, mean, color="C0", marker="o", label="mean over ok runs")
     gaps = [int(s.iteration) for s in stats if not s.runs]
     if gaps:
         ax.plot(
@@ -391,13 +753,74 @@ def _error_norm_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
             clip_on=False,
             label="no ok run",
         )
+    note = f" Iteration(s) {_ranges(gaps)} have no ok run (gap)." if gaps else ""
+    last = int(k[np.isfinite(mean)][-1])
+    try:
+        pred = predict(p, report, int(k[-1]))
+    except GraspilcError as exc:
+        note += f" No prediction: {exc}."
+        report.missing.append(f"{p.label}: no predicted error norm ({exc})")
+    else:
+        sigma = pred.noise_std_n
+        label = "predicted" + (f", σ = {sigma:g} N" if sigma else ", no noise")
+        _line(
+            ax,
+            data,
+            "predicted_n",
+            pred.iterations,
+            pred.with_noise_n,
+            color="C1",
+            linestyle="--",
+            marker="s",
+            markersize=4,
+            label=label,
+        )
+        if math.isfinite(pred.floor_n):
+            ax.axhline(pred.floor_n, color="0.4", lw=0.8, ls=":", label="noise floor σ√N")
+        data["noise_floor_n"] = pred.floor_n
+        measured, predicted = float(mean[k == last][0]), float(pred.with_noise_n[last])
+        ratio = measured / predicted if predicted > 0 else math.inf
+        agree = bool(1 / DISAGREE_RATIO <= ratio <= DISAGREE_RATIO)
+        data["last"] = {
+            "iteration": last,
+            "measured_n": measured,
+            "predicted_n": predicted,
+            "ratio": ratio,
+            "agree": agree,
+        }
+        note += (
+            f" The analysis (identified plant, designed C, the campaign's law, from the "
+            f"measured iteration 0) predicts {predicted:.3g} N at iteration {last}; "
+            f"measured {measured:.3g} N."
+        )
+        if not agree:
+            text = (
+                f"measured {measured:.3g} N vs predicted {predicted:.3g} N at iteration {last} "
+                f"(x{ratio:.2g}): the linear analysis does not explain the measurement"
+            )
+            report.disagreements.append(
+                f"{p.label}: {text}; what the identified model leaves out (dead band, "
+                "friction, saturation, a plant that changed) sets the error"
+            )
+            ax.text(
+                0.5,
+                0.5,
+                "DISAGREE: " + text.replace(": ", ":\n"),
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                color="C3",
+                fontsize=9,
+                wrap=True,
+                bbox={"facecolor": "white", "edgecolor": "C3"},
+            )
+            note += " They disagree (see the warning)."
     ax.set_xlabel("iteration")
     ax.set_ylabel("error norm ||e||$_2$ (N)")
     ax.set_xticks(k)
     ax.set_ylim(bottom=0.0)
     ax.set_title(f"{p.label}: error norm over iterations")
     ax.legend(loc="best")
-    note = f" Iteration(s) {_ranges(gaps)} have no ok run (gap)." if gaps else ""
     return fig, "Mean error norm per iteration over the ok runs, with the min-max band." + note
 
 
@@ -408,7 +831,10 @@ def _draw(report: _Report, folder: Path) -> None:
         drawable = {
             "fit": p.model is not None,
             "bode": p.model is not None or p.design is not None,
+            "loop": p.model is not None and p.design is not None,
             "convergence": p.design is not None,
+            "force_time": bool(p.runs),
+            "feedforward": bool(p.runs),
             "error_time": bool(p.runs),
             "error_norm": bool(p.runs),
         }
@@ -416,8 +842,9 @@ def _draw(report: _Report, folder: Path) -> None:
         for kind in FIGURE_KINDS:
             if not drawable[kind]:
                 continue  # the missing record is already noted
+            data: Sidecar = {}
             try:
-                fig, caption = _MAKERS[kind](p, report)
+                fig, caption = _MAKERS[kind](p, report, data)
             except GraspilcError as exc:
                 report.missing.append(f"{kind} figure of {p.label} not drawn: {exc}")
                 continue
@@ -426,7 +853,7 @@ def _draw(report: _Report, folder: Path) -> None:
             while stem in used:
                 stem, suffix = f"{base}-{suffix}", suffix + 1
             used.add(stem)
-            _save(fig, folder, stem)
+            _save(fig, folder, stem, data)
             figures.append(_Figure(kind, stem, caption))
 
 
@@ -453,7 +880,7 @@ PLANT_GAINS = (0.7, 1.0, 1.3)
 """True-plant gains the convergence figure analyses the law at (x the identified one)."""
 
 
-def _convergence_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
+def _convergence_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
     assert p.design is not None
     config = make_config(report.info.config, f"campaign {report.info.id}")
     law, described = _law(config, p.design)
@@ -468,7 +895,10 @@ def _convergence_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
             else make_tf(*p.design.T, p.design.dt)
         )
         a = ilc.analyze(law, true_loop, config.samples)
-        ax.plot(
+        _line(
+            ax,
+            data,
+            f"plant_gain_{g:g}",
             a.omega_rad_s / (2 * np.pi),
             np.abs(a.frequency_map),
             label=f"plant gain x{g:g}: sup |M| = {a.frequency_bound:.3g}",
@@ -492,10 +922,13 @@ def _convergence_figure(p: _Pair, report: _Report) -> tuple[Figure, str]:
     )
 
 
-_MAKERS: dict[str, Callable[[_Pair, _Report], tuple[Figure, str]]] = {
+_MAKERS: dict[str, Callable[[_Pair, _Report, Sidecar], tuple[Figure, str]]] = {
     "fit": _fit_figure,
     "bode": _bode_figure,
+    "loop": _loop_figure,
     "convergence": _convergence_figure,
+    "force_time": _force_time_figure,
+    "feedforward": _feedforward_figure,
     "error_time": _error_time_figure,
     "error_norm": _error_norm_figure,
 }
@@ -538,6 +971,8 @@ def _table(
             cls = ' class="num"' if is_num else ""
             cells.append(f"<td{cls}>{html.escape(_num(cell))}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
+    if not body:
+        body.append(f'<tr><td class="none" colspan="{len(headers)}">none</td></tr>')
     return (
         f'<table id="{table_id}"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(body)}</tbody></table>"
@@ -602,8 +1037,14 @@ def _page(report: _Report) -> str:
         f"seed {e(str(info.seed))}, graspilc {e(info.version)}; "
         f"{info.iterations_done} stored iteration(s); objects: "
         f"{e(', '.join(info.objects) or 'none')}.</p>",
-        '<h2 id="missing">What is missing</h2>',
     ]
+    if report.disagreements:
+        items = "".join(f"<li>{e(m)}</li>" for m in report.disagreements)
+        parts += [
+            '<h2 id="disagreements">Measurement and analysis disagree</h2>',
+            f'<ul class="disagree">{items}</ul>',
+        ]
+    parts += ['<h2 id="missing">What is missing</h2>']
     if report.missing:
         items = "".join(f"<li>{e(m)}</li>" for m in report.missing)
         parts.append(f'<ul class="missing">{items}</ul>')

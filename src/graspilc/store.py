@@ -55,6 +55,16 @@ ITERATION_STATUSES: tuple[str, ...] = ("ok", "failed")
 ARRAY_FIELDS: tuple[str, ...] = ("time_s", "reference", "force", "servo", "feedforward", "error")
 """The per-sample arrays of an iteration, in storage and export order."""
 
+EXPORT_UNITS: dict[str, str] = {
+    "time_s": "time_s",
+    "reference": "reference_n",
+    "force": "force_n",
+    "servo": "servo_deg",
+    "feedforward": "feedforward_n",
+    "error": "error_n",
+}
+"""Exported name, with its unit, of each array of :data:`ARRAY_FIELDS`."""
+
 EXPORT_COLUMNS: tuple[str, ...] = (
     "campaign",
     "object",
@@ -62,10 +72,10 @@ EXPORT_COLUMNS: tuple[str, ...] = (
     "run",
     "iteration",
     "sample",
-    *ARRAY_FIELDS,
+    *(EXPORT_UNITS[name] for name in ARRAY_FIELDS),
     "status",
 )
-"""Columns of the long-form export, one row per sample."""
+"""Columns of the long-form export, one row per sample (units in the names)."""
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
