@@ -4,12 +4,19 @@ For each object: identify every controlled finger from one open-loop grasp, desi
 Q, C and L, then do R independent learning runs of K+1 grasps each, every run starting
 from zero feedforward. Each grasp is saved in one transaction together with the run's
 learning memory, and each grasp's randomness comes from a seed derived from
-(campaign seed, object, run, iteration), so a campaign killed at any moment resumes
-exactly where it stopped and ends with the same numbers as an uninterrupted one.
+(campaign seed, object name, run, iteration), so a campaign killed at any moment resumes
+exactly where it stopped and ends with the same numbers as an uninterrupted one, and an
+object's numbers do not depend on which other objects the campaign grasps.
+
+Everything that can be checked without a grasp (objects, fingers, port, target, filter,
+law) is checked by :func:`check` before a campaign is stored. A finger whose
+identification grasp gives no usable model is refused for that object (the refusal is
+stored as the reason its runs stopped) and the campaign goes on with the others.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -20,8 +27,8 @@ import numpy.typing as npt
 
 from graspilc import ilc, loop, sysid, youla
 from graspilc.config import CampaignConfig
-from graspilc.errors import ConfigError, DesignError, HandError
-from graspilc.hands.base import FINGERS, Hand
+from graspilc.errors import ConfigError, DesignError, HandError, IdentificationError
+from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Hand
 from graspilc.lti import make_tf, parts
 from graspilc.store import DesignRecord, Iteration, ModelRecord, Store
 
@@ -31,8 +38,14 @@ IDENT_SAMPLES = 150
 cap (about 10 degrees past contact), while a strong one holds at its cap."""
 MIN_FIT_PERCENT = 20.0
 """An identified model whose simulation fit is below this is refused, not designed for."""
+WARN_FIT_PERCENT = 50.0
+"""A model whose simulation fit is below this is designed for, with a warning."""
 MAX_FAILED_IN_A_ROW = 3
 """A learning run stops after this many consecutive failed grasps."""
+IDENTIFICATION_KEY = 1 << 20
+"""Seed key of an object's identification grasp (never a run index: runs <= 1000)."""
+REFUSED = "refused: "
+"""Start of the stop reason stored for every run of a finger refused for an object."""
 PAPER_PLANT = ([0.7902, 0.6208], [1.0, -0.9748, 0.3442])
 
 
@@ -45,6 +58,42 @@ def trial_seed(seed: int, *keys: int) -> int:
     return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0])
 
 
+def object_key(name: str) -> int:
+    """A 64-bit seed key from an object's name (the first 8 bytes of its SHA-256).
+
+    Seeds come from the name, never from the object's place in the list, so
+    ``--object ball`` alone grasps exactly as the ball does in the default campaign.
+    """
+    return int.from_bytes(hashlib.sha256(name.encode("utf-8")).digest()[:8], "little")
+
+
+def check(config: CampaignConfig) -> None:
+    """Refuse, before anything is stored or grasped, what a campaign would fail on later.
+
+    Checks every object's name and default references, the fingers' pads on each object
+    (MuJoCo), the port (serial), the target closed loop, the low-pass D and the learning
+    law (built for the published plant at the hand's sample period).
+
+    Raises
+    ------
+    ConfigError, DesignError
+        Naming the field, what was expected and what was found.
+    """
+    from graspilc.hands.mujoco import object_spec
+
+    for obj in config.objects:
+        spec = object_spec(obj)
+        if config.backend == "mujoco":
+            spec.check_pads(config.fingers)
+        for f in config.fingers:
+            reference_n(config, obj, f)
+    if config.backend == "serial" and config.port is None:
+        raise ConfigError(_NO_PORT)
+    T = youla.target_from_poles(config.poles, SAMPLE_PERIOD_S, config.delay)
+    d = youla.design(make_tf(*PAPER_PLANT, SAMPLE_PERIOD_S), T)
+    make_law(config, d.L, d.T)
+
+
 def reference_n(config: CampaignConfig, object_name: str, finger: str) -> float:
     """The configured reference, or the object's own default for this finger (N)."""
     from graspilc.hands.mujoco import object_spec
@@ -52,6 +101,9 @@ def reference_n(config: CampaignConfig, object_name: str, finger: str) -> float:
     if config.reference_n is not None:
         return config.reference_n
     return object_spec(object_name).reference_n(finger)
+
+
+_NO_PORT = "port: the serial backend needs --port PORT, found none; `graspilc ports` lists them"
 
 
 def make_hand(config: CampaignConfig, object_name: str) -> Hand:
@@ -74,7 +126,7 @@ def make_hand(config: CampaignConfig, object_name: str) -> Hand:
             servo_resolution_deg=config.servo_resolution_deg,
         )
     if config.port is None:
-        raise ConfigError("port: the serial backend needs --port (see `graspilc ports`)")
+        raise ConfigError(_NO_PORT)
     from graspilc.hands.serial import SerialHand
 
     return SerialHand(config.port, baud=config.baud)
@@ -82,11 +134,12 @@ def make_hand(config: CampaignConfig, object_name: str) -> Hand:
 
 def identify(
     hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
-) -> list[ModelRecord]:
+) -> list[ModelRecord | str]:
     """One identification grasp; an ARX(2, 2, 1) model per finger by RLS, with its log.
 
     The staircase stops rising at 1.2 times the reference, so the model is fitted
-    around the force the grasps will hold.
+    around the force the grasps will hold. A finger whose log identifies no model (its
+    servo never moved, its force never changed) gets the reason instead of a model.
     """
     for attempt in range(MAX_FAILED_IN_A_ROW):
         try:  # a damaged identification grasp is repeated, like a damaged learning grasp
@@ -102,9 +155,16 @@ def identify(
         except HandError:
             if attempt == MAX_FAILED_IN_A_ROW - 1:
                 raise
-    records = []
+    records: list[ModelRecord | str] = []
     for i in range(len(fingers)):
-        m = sysid.fit_arx(u[i], y[i], 2, 2, 1, hand.period_s, method="rls")
+        try:
+            m = sysid.fit_arx(u[i], y[i], 2, 2, 1, hand.period_s, method="rls")
+        except IdentificationError as exc:
+            records.append(
+                f"its identification grasp gives no model ({exc}); leave the finger out "
+                "of --fingers, or give it a --reference-n its staircase can rise to"
+            )
+            continue
         fit = {mode: m.fit_percent(u[i], y[i], mode) for mode in ("simulation", "one_step")}
         records.append(ModelRecord(m.num, m.den, m.dt, m.theta, fit, u[i], y[i], contact[i]))
     return records
@@ -150,39 +210,69 @@ class FingerPlan:
     """Where the finger waits before closing slowly (degrees); NaN: from open."""
 
 
+def _design(
+    obj: str, finger: str, m: ModelRecord, T: control.TransferFunction
+) -> youla.Design | str:
+    """The design for an identified model, or why it cannot be learned on."""
+    model = (
+        f"the identified model P = {np.round(m.num, 4).tolist()} / {np.round(m.den, 4).tolist()}"
+    )
+    fit = m.fit["simulation"]
+    if not fit >= MIN_FIT_PERCENT:
+        return (
+            f"{obj}, {finger}: {model} explains the identification grasp poorly "
+            f"(simulation fit {fit:.0f} % < {MIN_FIT_PERCENT:.0f} %): the force did not "
+            "follow the servo (a finger at its torque limit, slipping or rolling on the "
+            "object); leave the finger out of --fingers or lower its --reference-n"
+        )
+    try:
+        return youla.design(make_tf(m.num, m.den, m.dt), T)
+    except DesignError as exc:
+        return f"{obj}, {finger}: {model} (simulation fit {fit:.0f} %) gives no design: {exc}"
+
+
 def _plan(
-    store: Store, cid: int, config: CampaignConfig, hand: Hand, obj: str, obj_index: int
-) -> list[FingerPlan]:
-    """Identify and design each finger, or reuse what this campaign already stored."""
-    idx = [FINGERS.index(f) for f in config.fingers]
-    stored = [store.model(cid, obj, f) for f in config.fingers]
-    if any(m is None for m in stored):
-        seed = trial_seed(config.seed, obj_index, 1 << 20)
-        refs = np.array([reference_n(config, obj, f) for f in config.fingers])
-        models = identify(hand, idx, config, seed, refs)
-        store.save_models(cid, obj, dict(zip(config.fingers, models, strict=True)))
-    else:
-        models = [m for m in stored if m is not None]
+    store: Store, cid: int, config: CampaignConfig, hand: Hand, obj: str
+) -> tuple[list[FingerPlan], dict[str, str]]:
+    """Identify and design each finger, or reuse what this campaign already stored.
+
+    Returns the plans of the fingers that can learn on this object and, by finger, why
+    the others are refused (no model, a poor fit, no design). Refusals are stored with
+    the models, in one transaction, as the stop reason of each of the finger's runs; a
+    resume refuses the same fingers.
+    """
     T = youla.target_from_poles(config.poles, hand.period_s, config.delay)
+    stored = {f: store.model(cid, obj, f) for f in config.fingers}
+    fresh = all(m is None for m in stored.values())
+    refused: dict[str, str] = {}
+    if fresh:
+        seed = trial_seed(config.seed, object_key(obj), IDENTIFICATION_KEY)
+        refs = np.array([reference_n(config, obj, f) for f in config.fingers])
+        found = identify(hand, [FINGERS.index(f) for f in config.fingers], config, seed, refs)
+        models: dict[str, ModelRecord] = {}
+        for f, m in zip(config.fingers, found, strict=True):
+            if isinstance(m, str):
+                refused[f] = f"{obj}, {f}: {m}"
+            else:
+                models[f] = m
+    else:
+        models = {f: m for f, m in stored.items() if m is not None}
+        reasons = {(r.object, r.finger): r.stop_reason or "" for r in store.runs(cid)}
+        for f in config.fingers:
+            if f not in models:
+                refused[f] = reasons.get((obj, f), "").removeprefix(REFUSED)
+    designs = {}
+    for f, m in models.items():
+        d = _design(obj, f, m, T)
+        if isinstance(d, str):
+            refused[f] = d
+        else:
+            designs[f] = d
+    if fresh:
+        why = {f: REFUSED + refused[f] for f in config.fingers if f in refused}
+        store.save_models(cid, obj, models, why, config.runs)
     plans = []
-    for f, i, m in zip(config.fingers, idx, models, strict=True):
-        if m.fit["simulation"] < MIN_FIT_PERCENT:
-            raise DesignError(
-                f"{obj}, {f}: the identified model P = {np.round(m.num, 4).tolist()} / "
-                f"{np.round(m.den, 4).tolist()} explains the identification grasp poorly "
-                f"(simulation fit {m.fit['simulation']:.0f} % < {MIN_FIT_PERCENT:.0f} %): the "
-                "force did not follow the servo (a finger at its torque limit, slipping or "
-                "rolling on the object); leave the finger out of --fingers or lower its "
-                "--reference-n"
-            )
-        try:
-            d = youla.design(make_tf(m.num, m.den, m.dt), T)
-        except DesignError as exc:
-            raise DesignError(
-                f"{obj}, {f}: the identified model P = {np.round(m.num, 4).tolist()} / "
-                f"{np.round(m.den, 4).tolist()} (simulation fit {m.fit['simulation']:.0f} %) "
-                f"gives no design: {exc}"
-            ) from None
+    for f, d in designs.items():
         if store.design(cid, obj, f) is None:
             store.save_design(
                 cid,
@@ -197,9 +287,20 @@ def _plan(
                     d.as_dict()["checks"],
                 ),
             )
-        pregrasp = max(m.contact_deg - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
-        plans.append(FingerPlan(f, i, d, make_law(config, d.L, d.T), pregrasp))
-    return plans
+        contact = models[f].contact_deg
+        pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
+        plans.append(FingerPlan(f, FINGERS.index(f), d, make_law(config, d.L, d.T), pregrasp))
+    return plans, refused
+
+
+def _relative_time(time_s: Array) -> Array:
+    """Time from the first sample (s), to the nanosecond.
+
+    No hand's clock is finer; rounding makes the difference of two large time stamps
+    exact, so a resumed campaign (a fresh hand, whose clock starts anew) stores the
+    same times as an uninterrupted one.
+    """
+    return np.round(time_s - time_s[0], 9)
 
 
 def _stop_reason(norms: list[float], tol: float | None) -> str | None:
@@ -235,7 +336,8 @@ class _Object:
     config: CampaignConfig
     hand: Hand
     name: str
-    index: int
+    key: int
+    """Seed key of the object (:func:`object_key`)."""
     plans: list[FingerPlan]
     reference: Array  # (fingers, N)
     tally: _Tally
@@ -261,9 +363,13 @@ def execute(
     tally = _Tally(progress, len(config.objects) * config.runs * (config.iterations + 1))
     store.set_status(cid, "running")
     try:
-        for oi, obj in enumerate(config.objects):
+        refusals: dict[str, dict[str, str]] = {}
+        for obj in config.objects:
             with hand_factory(config, obj) as hand:
-                plans = _plan(store, cid, config, hand, obj, oi)
+                plans, refusals[obj] = _plan(store, cid, config, hand, obj)
+                if not plans:  # every finger refused: nothing to learn on this object
+                    tally.skip(config.runs * (config.iterations + 1))
+                    continue
                 r = np.array(
                     [
                         loop.force_reference(
@@ -276,9 +382,12 @@ def execute(
                         for p in plans
                     ]
                 )
-                ctx = _Object(store, cid, config, hand, obj, oi, plans, r, tally)
+                ctx = _Object(store, cid, config, hand, obj, object_key(obj), plans, r, tally)
                 for run in range(config.runs):
                     _learning_run(ctx, run)
+        if all(len(r) == len(config.fingers) for r in refusals.values()):
+            reasons = [why for r in refusals.values() for why in r.values()]
+            raise DesignError("no finger could learn on any object:\n  " + "\n  ".join(reasons))
         store.set_status(cid, "finished")
     except (KeyboardInterrupt, HandError):
         store.set_status(cid, "interrupted")
@@ -328,7 +437,7 @@ def _learning_run(ctx: _Object, run: int) -> None:
             ctx.reference,
             uf,
             config.contact_threshold_n,
-            seed=trial_seed(config.seed, ctx.index, run, j),
+            seed=trial_seed(config.seed, ctx.key, run, j),
             approach_speed_deg_per_s=config.approach_speed_deg_per_s,
             pregrasp_deg=pregrasp,
         )
@@ -347,7 +456,7 @@ def _learning_run(ctx: _Object, run: int) -> None:
                     p.name,
                     run,
                     j,
-                    log.time_s - log.time_s[0],
+                    _relative_time(log.time_s),
                     log.reference_n[i],
                     log.force_n[i],
                     log.servo_deg[i],
@@ -405,7 +514,11 @@ def start(
     progress: Progress | None = None,
     hand_factory: Callable[[CampaignConfig, str], Hand] = make_hand,
 ) -> int:
-    """Create a campaign in the store, run it, and return its id."""
+    """Check the configuration, then create a campaign in the store, run it, return its id.
+
+    A configuration :func:`check` refuses leaves the store unchanged.
+    """
+    check(config)
     cid = store.create_campaign(config.model_dump(), seed=config.seed)
     execute(store, cid, config, progress, hand_factory)
     return cid
@@ -417,24 +530,39 @@ def resume(
     progress: Progress | None = None,
     iterations: int | None = None,
     hand_factory: Callable[[CampaignConfig, str], Hand] = make_hand,
+    port: str | None = None,
 ) -> CampaignConfig:
     """Continue a stored campaign where it stopped; returns its configuration.
 
     With ``iterations`` above the stored last iteration, a finished campaign learns on
     from each run's stored learning memory (another day, the same hand): every run that
-    did not stop early gets grasps up to the new last iteration.
+    did not stop early gets grasps up to the new last iteration. ``port`` continues a
+    serial campaign on another port (the board may enumerate anew after a replug); the
+    stored configuration then records it. Nothing is stored before every check passed.
     """
     from graspilc.config import make_config
 
     info = store.campaign(cid)
     config = make_config(info.config, f"campaign {cid}")
+    changes: dict[str, Any] = {}
     if iterations is not None and iterations != config.iterations:
         if iterations < config.iterations:
             raise ConfigError(
                 f"iterations: campaign {cid} already plans iterations 0..{config.iterations}; "
                 f"found {iterations}: give a larger last iteration to learn on"
             )
-        config = make_config(info.config | {"iterations": iterations}, f"campaign {cid}")
+        changes["iterations"] = iterations
+    if port is not None and port != config.port:
+        if config.backend != "serial":
+            raise ConfigError(
+                f"--port: campaign {cid} runs on the {config.backend} backend, which has no "
+                f"port; found --port {port!r}: resume it without --port"
+            )
+        changes["port"] = port
+    if changes:
+        config = make_config(info.config | changes, f"campaign {cid}")
+    check(config)
+    if changes:
         store.set_config(cid, config.model_dump())
     execute(store, cid, config, progress, hand_factory)
     return config
@@ -443,11 +571,12 @@ def resume(
 def summary(store: Store, cid: int) -> dict[str, Any]:
     """Error norm per iteration per object, recomputed from the stored arrays.
 
-    ``objects[name]["iterations"]`` is for the first configured finger (the thumb by
-    default); ``objects[name]["fingers"]`` has every finger.
+    ``objects[name]["iterations"]`` is for the first configured finger that learned on
+    the object (the thumb by default); ``objects[name]["fingers"]`` has every finger
+    with its identification fit (``fit_percent``, simulation) and ``objects[name]
+    ["refused"]`` says, by finger, why a finger was refused for the object.
     """
     info = store.campaign(cid)
-    first = info.config["fingers"][0]
     objects: dict[str, Any] = {}
     for s in store.iteration_stats(cid):
         entry = {
@@ -459,8 +588,16 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             "runs": s.runs,
             "failed": s.failed,
         }
-        o = objects.setdefault(s.object, {"iterations": [], "fingers": {}})
+        o = objects.setdefault(s.object, {"iterations": [], "fingers": {}, "refused": {}})
         o["fingers"].setdefault(s.finger, {"iterations": []})["iterations"].append(entry)
-        if s.finger == first:
-            o["iterations"].append(entry)
-    return {"campaign": cid, "status": store.campaign(cid).status, "objects": objects}
+    for r in store.runs(cid):
+        if r.stop_reason and r.stop_reason.startswith(REFUSED):
+            o = objects.setdefault(r.object, {"iterations": [], "fingers": {}, "refused": {}})
+            o["refused"][r.finger] = r.stop_reason.removeprefix(REFUSED)
+    for name, o in objects.items():
+        for f, entry in o["fingers"].items():
+            m = store.model(cid, name, f)
+            entry["fit_percent"] = None if m is None else m.fit.get("simulation")
+        first = next((f for f in info.config["fingers"] if f in o["fingers"]), None)
+        o["iterations"] = o["fingers"][first]["iterations"] if first else []
+    return {"campaign": cid, "status": info.status, "objects": objects}

@@ -108,17 +108,37 @@ def reproduce(
     )
 
 
+def names(values: list[str] | None) -> list[str] | None:
+    """Names given repeated or comma-separated (``--object spool,ball``), in order."""
+    if not values:
+        return None
+    return [v.strip() for text in values for v in text.split(",") if v.strip()] or None
+
+
+OBJECT_NAMES = "spool, ball, dowel"
+FINGER_NAMES = "thumb, index, middle, ring, little"
+
+
 @app.command()
 def run(
     backend: str | None = typer.Option(None, help="mujoco (default), lti or serial."),
     object_: list[str] | None = typer.Option(
-        None, "--object", help="Object to grasp (repeat for several; default: all three)."
+        None,
+        "--object",
+        help=f"Object to grasp: {OBJECT_NAMES}; repeat or comma-separate for several "
+        "(default: all three).",
     ),
-    fingers: str | None = typer.Option(None, help="Comma-separated fingers (default: thumb)."),
+    fingers: list[str] | None = typer.Option(
+        None,
+        help=f"Fingers to control: {FINGER_NAMES}; repeat or comma-separate for several "
+        "(default: thumb).",
+    ),
     runs: int | None = typer.Option(None, help="Independent learning runs per object (10)."),
     iterations: int | None = typer.Option(None, help="Last iteration K: grasps 0..K (6)."),
     law: str | None = typer.Option(None, help="paper (default), p-type, norm-optimal or none."),
-    gain: float | None = typer.Option(None, help="Learning gain γ (1.0)."),
+    gain: float | None = typer.Option(
+        None, help="Learning gain: γ of the paper's law (1.0), k of p-type (0.5)."
+    ),
     cutoff_hz: float | None = typer.Option(None, help="Cutoff of the zero-phase D (Hz, 2.0)."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Learn without D."),
     reference_n: float | None = typer.Option(None, help="Force reference (N; default per object)."),
@@ -127,7 +147,9 @@ def run(
         None, help="Stop a run when the error norm improves by less than this fraction."
     ),
     seed: int | None = typer.Option(None, help="Seed of every random draw (0)."),
-    port: str | None = typer.Option(None, help="Serial port of the real hand or emulator."),
+    port: str | None = typer.Option(
+        None, help="Serial port of the real hand or emulator (--backend serial; or --resume)."
+    ),
     config: str | None = typer.Option(None, help="TOML file whose fields mirror these options."),
     store: str | None = typer.Option(None, "--store", help="Experiment store (graspilc.sqlite)."),
     resume_id: int | None = typer.Option(None, "--resume", help="Continue a stored campaign."),
@@ -137,6 +159,7 @@ def run(
     from rich.progress import (
         BarColumn,
         Progress,
+        TaskID,
         TextColumn,
         TimeElapsedColumn,
         TimeRemainingColumn,
@@ -149,8 +172,8 @@ def run(
 
     given = {
         "backend": backend,
-        "objects": object_ or None,
-        "fingers": fingers.split(",") if fingers else None,
+        "objects": names(object_),
+        "fingers": names(fingers),
         "runs": runs,
         "iterations": iterations,
         "law": law,
@@ -164,6 +187,8 @@ def run(
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if no_filter:
+        if cutoff_hz is not None:
+            fail("give --cutoff-hz or --no-filter, not both")
         overrides["cutoff_hz"] = None
     progress = Progress(
         TextColumn("{task.description}"),
@@ -175,29 +200,41 @@ def run(
         console=err_console,
         disable=as_json,
     )
-    task = progress.add_task("starting", total=None)
+    tasks: list[TaskID] = []
 
     def tick(obj: str, run_index: int, iteration: int, done: int, total: int) -> None:
+        if not tasks:  # the bar appears with the first grasp, never before a refusal
+            tasks.append(progress.add_task("", total=total))
         progress.update(
-            task,
+            tasks[0],
             completed=done,
             total=total,
-            description=f"{obj} run {run_index + 1} iteration {iteration}",
+            description=f"{obj} run {run_index} iteration {iteration}",
         )
 
+    path = store or DEFAULT_STORE_PATH
+
     def job() -> dict[str, Any]:
-        with Store(store or DEFAULT_STORE_PATH) as db, progress:
-            if resume_id is not None:
-                if set(overrides) - {"iterations"} or config:
-                    fail(
-                        "--resume continues a campaign with its stored configuration; "
-                        "give no other campaign option (only --iterations, to learn on)"
-                    )
-                campaign.resume(db, resume_id, tick, overrides.get("iterations"))
-                cid = resume_id
-            else:
-                cfg = load_config(config, overrides) if config else make_config(overrides)
-                cid = campaign.start(cfg, db, tick)
+        if resume_id is not None:
+            if set(overrides) - {"iterations", "port"} or config:
+                fail(
+                    "--resume continues a campaign with its stored configuration; "
+                    "give no other campaign option (only --iterations, to learn on, "
+                    "and --port, for a serial campaign on another port)"
+                )
+            with Store(path, create=False) as db, progress:
+                campaign.resume(
+                    db, resume_id, tick, overrides.get("iterations"), port=overrides.get("port")
+                )
+                return campaign.summary(db, resume_id)
+        learning_gain = overrides.pop("gain", None)
+        cfg = load_config(config, overrides) if config else make_config(overrides)
+        if learning_gain is not None:  # --gain is the gain of whichever law is chosen
+            key = "ptype_gain" if cfg.law == "p-type" else "gain"
+            cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
+        campaign.check(cfg)  # before the store is opened: a refusal writes nothing
+        with Store(path) as db, progress:
+            cid = campaign.start(cfg, db, tick)
             return campaign.summary(db, cid)
 
     try:
@@ -205,9 +242,30 @@ def run(
     except KeyboardInterrupt:
         err_console.print(
             "interrupted: the hand was released; continue with "
-            "`graspilc run --resume ID` (see `graspilc runs list`)"
+            f"`graspilc run --resume ID --store {path}` (`graspilc runs list --store {path}` "
+            "shows the id)",
+            highlight=False,
+            soft_wrap=True,
         )
         raise typer.Exit(130) from None
+    for name, obj in out["objects"].items():
+        for finger, why in obj["refused"].items():
+            err_console.print(
+                f"[yellow]warning:[/] {finger} refused on the {name}: {escape(why)}",
+                highlight=False,
+                soft_wrap=True,
+            )
+        for finger, entry in obj["fingers"].items():
+            fit = entry.get("fit_percent")
+            if fit is not None and fit < campaign.WARN_FIT_PERCENT:
+                err_console.print(
+                    f"[yellow]warning:[/] {name}, {finger}: the identified model explains "
+                    f"its grasp only {fit:.0f} % (< {campaign.WARN_FIT_PERCENT:.0f} %); the "
+                    "design may be far from the finger: check the identification grasp "
+                    f"(`graspilc report {out['campaign']}`)",
+                    highlight=False,
+                    soft_wrap=True,
+                )
     if as_json:
         print_json(out)
         return
@@ -225,7 +283,6 @@ def run(
         its = obj["iterations"]
         base = its[0]["error_norm_mean"] if its else float("nan")
         for it in its:
-            change = 100.0 * (1 - it["error_norm_mean"] / base) if base else float("nan")
             table.add_row(
                 name,
                 str(it["index"]),
@@ -233,13 +290,22 @@ def run(
                 f"{it['error_norm_mean']:.3f}",
                 f"{it['error_norm_min']:.3f}",
                 f"{it['error_norm_max']:.3f}",
-                f"-{change:.0f} %" if change >= 0 else f"+{-change:.0f} %",
+                percent_change(it["error_norm_mean"], base),
             )
     console.print(table)
     console.print(
-        f"stored in {store or DEFAULT_STORE_PATH}; figures: graspilc report {out['campaign']}",
+        f"stored in {path}; figures: graspilc report {out['campaign']}"
+        + ("" if store is None else f" --store {store}"),
         highlight=False,
     )
+
+
+def percent_change(value: float, base: float) -> str:
+    """``value`` against ``base`` in whole percent: "-80 %", "+3 %", "0 %" (never "-0 %")."""
+    if not (math.isfinite(value) and math.isfinite(base)) or base == 0:
+        return "-"
+    change = round(100.0 * (value / base - 1))
+    return "0 %" if change == 0 else f"{change:+d} %"
 
 
 @app.command()

@@ -1,7 +1,10 @@
 """Validated configuration of a learning campaign (TOML files, defaults for the IFRH).
 
 A TOML file's fields mirror the options of ``graspilc run``; unknown fields and bad
-values are refused with the field's name, what was expected and what was found.
+values are refused with the field's name, what was expected and what was found. Types
+are strict (``runs = true`` or ``runs = "2"`` is refused, never read as 1 or 2), numbers
+must be finite, and every count has an upper bound, so a typo cannot start a campaign
+that runs until it is killed.
 """
 
 from __future__ import annotations
@@ -10,7 +13,14 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from graspilc.errors import ConfigError
 from graspilc.hands.base import FINGERS
@@ -18,45 +28,53 @@ from graspilc.hands.base import FINGERS
 Backend = Literal["mujoco", "lti", "serial"]
 LawName = Literal["paper", "p-type", "norm-optimal", "none"]
 DEFAULT_OBJECTS = ("spool", "ball", "dowel")
+MAX_SEED = 2**63 - 1
+"""Largest seed: SQLite stores it as a signed 64-bit integer."""
 
 
 class CampaignConfig(BaseModel):
     """Everything that defines a campaign; stored with it, so a resume repeats it exactly."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
     backend: Backend = "mujoco"
     objects: list[str] = Field(default_factory=lambda: list(DEFAULT_OBJECTS), min_length=1)
     fingers: list[str] = Field(default_factory=lambda: ["thumb"], min_length=1)
-    runs: int = Field(10, ge=1, description="independent learning runs per object")
-    iterations: int = Field(6, ge=0, description="last iteration index K (iterations 0..K)")
-    samples: int = Field(90, ge=10, description="force-control samples per trial")
+    runs: int = Field(10, ge=1, le=1000, description="independent learning runs per object")
+    iterations: int = Field(
+        6, ge=0, le=1000, description="last iteration index K (iterations 0..K)"
+    )
+    samples: int = Field(
+        90, ge=10, le=2000, description="force-control samples per trial (<= 114 s)"
+    )
     law: LawName = "paper"
-    gain: float = Field(1.0, gt=0, description="learning gain γ")
+    gain: float = Field(1.0, gt=0, le=10, description="learning gain γ of the paper's law")
     cutoff_hz: float | None = Field(2.0, gt=0, description="D cutoff (Hz); None: no D")
     filter_order: int = Field(2, ge=1, le=8)
-    ptype_gain: float = Field(0.5, gt=0)
-    input_weight: float = Field(0.0, ge=0, description="norm-optimal ρ")
-    step_weight: float = Field(1e-3, gt=0, description="norm-optimal λ")
+    ptype_gain: float = Field(0.5, gt=0, le=10, description="gain k of the p-type law")
+    input_weight: float = Field(0.0, ge=0, le=1e6, description="norm-optimal ρ")
+    step_weight: float = Field(1e-3, gt=0, le=1e6, description="norm-optimal λ")
     poles: list[float] = Field(default_factory=lambda: [-3.0, -3.0], min_length=1)
-    delay: int = Field(1, ge=0)
-    rise_s: float = Field(0.5, gt=0, description="rise time of the force reference (s)")
+    delay: int = Field(1, ge=0, le=10, description="extra samples of delay in T")
+    rise_s: float = Field(0.5, gt=0, le=60, description="rise time of the force reference (s)")
     reference_n: float | None = Field(None, gt=0, le=19.62, description="None: per object")
-    noise_n: float | None = Field(None, ge=0, description="sensor noise (N); None: backend's")
-    contact_threshold_n: float = Field(0.2, gt=0)
-    servo_resolution_deg: float = Field(0.1, ge=0, description="lti backend's servo step")
+    noise_n: float | None = Field(
+        None, ge=0, le=19.62, description="sensor noise (N); None: backend's"
+    )
+    contact_threshold_n: float = Field(0.2, gt=0, le=19.62)
+    servo_resolution_deg: float = Field(0.1, ge=0, le=10, description="lti backend's servo step")
     approach_speed_deg_per_s: float = Field(10.0, gt=0, le=600)
     converge_tol: float | None = Field(
-        None, ge=0, description="stop a run when the error norm improves by less than this"
+        None, ge=0, le=1, description="stop a run when the error norm improves by less than this"
     )
     divergence_growth: float | None = Field(
         0.2,
         ge=0,
         description="guard: relative growth of the error norm, twice in a row; None: no guard",
     )
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     port: str | None = None
-    baud: int = Field(115200, gt=0)
+    baud: int = Field(115200, gt=0, le=4_000_000)
 
     @field_validator("fingers")
     @classmethod
@@ -68,12 +86,42 @@ class CampaignConfig(BaseModel):
             raise ValueError(f"each finger once, found {v}")
         return v
 
+    @field_validator("objects")
+    @classmethod
+    def _distinct_objects(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"each object once, found {v}")
+        return v
+
     @field_validator("poles")
     @classmethod
     def _stable_poles(cls, v: list[float]) -> list[float]:
         if any(p >= 0 for p in v):
             raise ValueError(f"continuous target poles must be negative (rad/s), found {v}")
+        if any(p < -1000 for p in v):
+            raise ValueError(f"continuous target poles must be -1000 rad/s or slower, found {v}")
         return v
+
+    @model_validator(mode="after")
+    def _options_that_apply(self) -> CampaignConfig:
+        """Refuse options the chosen backend or law would ignore."""
+        if self.port is not None and self.backend != "serial":
+            raise ValueError(
+                f"port {self.port!r} is for the serial backend, found backend "
+                f"{self.backend!r}: add --backend serial, or leave out --port"
+            )
+        if self.gain != 1.0 and self.law != "paper":
+            raise ValueError(
+                f"gain is the paper law's γ, found gain {self.gain} with law {self.law!r}: "
+                "the p-type law's gain is ptype_gain (--gain with --law p-type), "
+                "norm-optimal and none have no gain"
+            )
+        if self.ptype_gain != 0.5 and self.law != "p-type":
+            raise ValueError(
+                f"ptype_gain is the p-type law's gain, found ptype_gain {self.ptype_gain} "
+                f"with law {self.law!r}: give law = 'p-type', or leave ptype_gain out"
+            )
+        return self
 
 
 def _explain(exc: ValidationError, source: str) -> ConfigError:
@@ -112,6 +160,11 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Ca
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"cannot read the configuration {p}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{p} is not UTF-8 text (byte {exc.start}: {exc.object[exc.start : exc.start + 1]!r}); "
+            "TOML files are UTF-8: save it as UTF-8"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p} is not valid TOML: {exc}; fix the syntax") from exc
     return make_config(data | (overrides or {}), str(p))

@@ -728,30 +728,49 @@ class Store:
         """Store the identified model of one object and finger (once per campaign)."""
         self.save_models(campaign_id, object, {finger: model})
 
-    def save_models(self, campaign_id: int, object: str, models: Mapping[str, ModelRecord]) -> None:
+    def save_models(
+        self,
+        campaign_id: int,
+        object: str,
+        models: Mapping[str, ModelRecord],
+        refused: Mapping[str, str] | None = None,
+        runs: int = 0,
+    ) -> None:
         """Store the models of every finger identified in one grasp, in one transaction.
 
         A crash can then never leave some fingers' models stored without the others'.
+        ``refused`` gives, by finger, why a finger cannot learn on this object; it is
+        stored in the same transaction as the stop reason of each of its ``runs`` runs.
         """
-        self._insert(
-            "models",
-            *(
-                {
-                    "campaign_id": campaign_id,
-                    "object": object,
-                    "finger": finger,
-                    "dt": float(model.dt),
-                    "num": encode_array(model.num),
-                    "den": encode_array(model.den),
-                    "theta": encode_array(model.theta),
-                    "fit": _dumps("fit", model.fit),
-                    "u": encode_array(model.u),
-                    "y": encode_array(model.y),
-                    "contact_deg": float(model.contact_deg),
-                }
-                for finger, model in models.items()
-            ),
-        )
+        rows = [
+            {
+                "campaign_id": campaign_id,
+                "object": object,
+                "finger": finger,
+                "dt": float(model.dt),
+                "num": encode_array(model.num),
+                "den": encode_array(model.den),
+                "theta": encode_array(model.theta),
+                "fit": _dumps("fit", model.fit),
+                "u": encode_array(model.u),
+                "y": encode_array(model.y),
+                "contact_deg": float(model.contact_deg),
+            }
+            for finger, model in models.items()
+        ]
+        stops = [
+            {
+                "campaign_id": campaign_id,
+                "object": object,
+                "finger": finger,
+                "run": run,
+                "stop_reason": reason,
+            }
+            for finger, reason in (refused or {}).items()
+            for run in range(runs)
+        ]
+        self._require_campaign(campaign_id)
+        self._insert_rows([("models", rows), ("runs", stops)])
 
     def model(self, campaign_id: int, object: str, finger: str) -> ModelRecord | None:
         """Return the stored model of one object and finger, or None."""
@@ -816,19 +835,29 @@ class Store:
         """Insert rows in one transaction (all or none); a duplicate key is a StoreError."""
         for values in rows:
             self._require_campaign(values["campaign_id"])
+        self._insert_rows([(table, list(rows))])
+
+    def _insert_rows(self, tables: Sequence[tuple[str, Sequence[Mapping[str, Any]]]]) -> None:
+        """Insert rows into several tables in one transaction (all or none)."""
         try:
             with self._conn:
-                for values in rows:
-                    columns = ", ".join(values)
-                    marks = ", ".join("?" * len(values))
-                    self._conn.execute(
-                        f"INSERT INTO {table} ({columns}) VALUES ({marks})",
-                        tuple(values.values()),
-                    )
+                for table, rows in tables:
+                    for values in rows:
+                        columns = ", ".join(values)
+                        marks = ", ".join("?" * len(values))
+                        self._conn.execute(
+                            f"INSERT INTO {table} ({columns}) VALUES ({marks})",
+                            tuple(values.values()),
+                        )
         except sqlite3.IntegrityError as exc:
-            key = [{k: v[k] for k in ("campaign_id", "object", "finger")} for v in rows]
+            key = [
+                {k: v[k] for k in ("campaign_id", "object", "finger")}
+                for _, rows in tables
+                for v in rows
+            ]
+            names = ", ".join(table for table, rows in tables if rows)
             raise StoreError(
-                f"{table}: {key} is already stored ({exc}); a store keeps the first record, "
+                f"{names}: {key} is already stored ({exc}); a store keeps the first record, "
                 "read it back instead of saving it again"
             ) from exc
 
