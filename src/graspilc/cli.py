@@ -661,6 +661,50 @@ def report(
     console.print(f"wrote {page}", highlight=False, soft_wrap=True)
 
 
+@app.command("compare")
+def compare_campaigns(
+    campaigns: list[str] = typer.Argument(
+        ..., metavar="ID|PATH:ID ...", help="Campaigns: ID (in --store) or PATH:ID."
+    ),
+    store: list[str] | None = typer.Option(
+        None,
+        "--store",
+        help="Store of the plain IDs: one for all, or one per ID in order (repeat --store).",
+    ),
+    out: str | None = typer.Option(
+        None, "--out", help="Output folder (default: compare-ID-ID... in the current folder)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the numbers as JSON, no figures."),
+) -> None:
+    """Compare campaigns on shared axes: error norm per iteration, converged error, settings."""
+    from functools import partial
+
+    from graspilc.compare import compare, parse_ref, write_comparison
+
+    stores = store or []
+    plain = [c for c in campaigns if ":" not in c]
+    if len(stores) > 1 and len(stores) != len(plain):
+        fail(
+            f"--store: expected one store for every plain ID or one per ID, found "
+            f"{len(stores)} stores for {len(plain)} IDs; or name each campaign as PATH:ID"
+        )
+    given = iter(stores)
+
+    def store_of(text: str) -> str | None:
+        if ":" in text:
+            return None  # PATH:ID names its own store
+        return next(given) if len(stores) > 1 else (stores[0] if stores else None)
+
+    refs = [run_or_fail(partial(parse_ref, c, store_of(c))) for c in campaigns]
+    result = run_or_fail(lambda: compare(refs))
+    if as_json:
+        print_json(result.as_dict())
+        return
+    folder = out or "compare-" + "-".join(str(r.id) for r in refs)
+    page = run_or_fail(lambda: write_comparison(result, folder))
+    console.print(f"wrote {page}", highlight=False, soft_wrap=True)
+
+
 @app.command()
 def ports(as_json: bool = typer.Option(False, "--json", help="Print JSON.")) -> None:
     """List the serial ports of this machine (the hand's board is usually /dev/ttyACM0)."""
