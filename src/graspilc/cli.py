@@ -878,5 +878,77 @@ def simulate(
     )
 
 
+# --- graspilc floor (graspilc.floor: replay a learned feedforward) ---
+
+
+@app.command()
+def floor(
+    campaign_id: int = typer.Argument(..., help="Stored campaign whose learning to judge."),
+    object_: list[str] | None = typer.Option(
+        None, "--object", help="Object (repeat for several; default: every object)."
+    ),
+    grasps: int = typer.Option(10, help="Replays K of the learned feedforward (>= 2)."),
+    run: int = typer.Option(0, help="Learning run whose last feedforward is replayed."),
+    store: str | None = typer.Option(None, "--store", help="Experiment store (graspilc.sqlite)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
+) -> None:
+    """Measure the achievable floor: replay a learned feedforward K times on the hand.
+
+    Reports per object and finger the grasp-to-grasp part F, the repeatable error |ē|,
+    the unreachable start, the floor sqrt(start² + F²) and the campaign's converged
+    error (mean of iterations 3-6) as a multiple of it.
+    """
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from graspilc.floor import campaign_floor
+    from graspilc.store import DEFAULT_STORE_PATH, Store
+
+    def job() -> list[dict[str, Any]]:
+        with Store(store or DEFAULT_STORE_PATH) as db:
+            names = object_ or db.campaign(campaign_id).config["objects"]
+            out = []
+            with Progress(console=err_console, disable=as_json) as bar:
+                for name in names:
+                    task = bar.add_task(f"{name}: replays", total=grasps)
+
+                    def tick(k: int, t: Any = task) -> None:
+                        bar.update(t, completed=k)
+
+                    out.append(campaign_floor(db, campaign_id, name, grasps, run, progress=tick))
+            return out
+
+    out = run_or_fail(job)
+    if as_json:
+        print_json({"campaign": campaign_id, "objects": out})
+        return
+    table = Table(
+        "object",
+        "finger",
+        "replays",
+        "F (N)",
+        "|ē| (N)",
+        "start (N)",
+        "floor (N)",
+        "converged (N)",
+        "× floor",
+        title=f"campaign {campaign_id}: achievable floor from {grasps} replays of run {run}",
+    )
+    for o in out:
+        for f, v in o["fingers"].items():
+            table.add_row(
+                o["object"],
+                f,
+                f"{v['grasps']} ({v['failed']} failed)" if v["failed"] else str(v["grasps"]),
+                f"{v['grasp_to_grasp_n']:.3f}",
+                f"{v['mean_error_norm_n']:.3f}",
+                f"{v['unreachable_n']:.3f}",
+                f"{v['floor_n']:.3f}",
+                f"{v['converged_error_n']:.3f}",
+                f"{v['converged_over_floor']:.2f}",
+            )
+    console.print(table)
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()

@@ -1,10 +1,12 @@
 """Rebuild the published design from its published plant and compare, part by part.
 
-The published numbers graspilc carries are the identified thumb-on-spool plant P and
-the target closed loop Gc, both as printed. Q, C and L are computed from them exactly
-(:mod:`graspilc.youla`); for each part the comparison states what was measured, and
-every disagreement gets a one-line explanation derived from the computation, never by
-tuning the computation toward the printed numbers.
+The published numbers graspilc carries are the paper's printed P, Gc, Q, C and L,
+exactly as printed. Q, C and L are computed exactly from P and the target
+(:mod:`graspilc.youla`) and compared with the print coefficient by coefficient; for each
+part the comparison states what was measured (the printed C's closed loop, the printed
+Q's poles, the printed L against the loop the printed C closes and how learning with it
+converges), and every disagreement gets a one-line explanation derived from the
+computation, never by tuning the computation toward the printed numbers.
 """
 
 from __future__ import annotations
@@ -22,10 +24,19 @@ PAPER_PLANT_NUM = ("0.7902", "0.6208")
 PAPER_PLANT_DEN = ("1", "-0.9748", "0.3442")
 PAPER_GC_NUM = ("0.013", "0.0116")
 PAPER_GC_DEN = ("1", "-1.687", "0.711", "0")
+PAPER_Q_NUM = ("0.013", "-0.0012", "-0.0069", "0.004", "0")
+PAPER_Q_DEN = ("0.784", "-0.737", "0.430", "0.416", "0")
+PAPER_C_NUM = ("0.017", "-0.0159", "0.0053")
+PAPER_C_DEN = ("1", "-1.676", "0.676")
+PAPER_L_NUM = ("14.98", "-39.84", "40.18", "-18.65", "3.413", "0.0467")
+PAPER_L_DEN = ("1", "-0.1865", "-0.3842", "0.2336", "0")
 PAPER_POLES_S = (-3.0, -3.0)
 PAPER_TYPO_DEN_S = (1.0, 3.0, 9.0)
-NOT_CARRIED = "coefficients not carried by graspilc"
-"""The printed continuous target ``9/(s² + 3s + 9)``, which its Gc does not discretize."""
+PAPER_REFERENCE_N = 10.0
+"""The spool's target force (N)."""
+SETTLE_FRACTION = 0.05
+"""Learning has settled once the error norm is within this fraction of the way from
+iteration 0 to its converged value."""
 
 
 def _decimals(text: str) -> int:
@@ -59,6 +70,93 @@ def _poly_text(coeffs: np.ndarray, digits: int = 4) -> str:
 def tf_text(num: np.ndarray, den: np.ndarray, digits: int = 4) -> str:
     """``(num)/(den)`` in descending powers of z."""
     return f"({_poly_text(num, digits)})/({_poly_text(den, digits)})"
+
+
+def _coeffs(printed: tuple[str, ...]) -> np.ndarray:
+    return np.array([float(v) for v in printed])
+
+
+def _printed_tf(num: tuple[str, ...], den: tuple[str, ...]) -> Any:
+    return make_tf(_coeffs(num), _coeffs(den), SAMPLE_PERIOD_S)
+
+
+def _coefficient_text(computed: np.ndarray, printed: tuple[str, ...]) -> str:
+    """Printed vs computed coefficient by coefficient (descending z, aligned at z^0)."""
+    n = max(len(computed), len(printed))
+    c = np.pad(np.asarray(computed, dtype=float), (n - len(computed), 0))
+    p = np.pad(_coeffs(printed), (n - len(printed), 0))
+    return ", ".join(f"z^{n - 1 - i}: {p[i]:.4g} vs {c[i]:.4g}" for i in range(n))
+
+
+@dataclass(frozen=True)
+class PrintedLearning:
+    """Learning with the printed L on the loop the printed C closes (noise free).
+
+    Attributes
+    ----------
+    error_norms : ndarray
+        Predicted error norm of iterations 0.. (N), from zero feedforward.
+    converged_n : float
+        Converged error norm (N).
+    settle_iterations : int
+        Iterations until the error norm is within :data:`SETTLE_FRACTION` of the way
+        from iteration 0 to the converged value.
+    spectral_radius : float
+        ρ of the lifted iteration map.
+    gain_vs_inverse : float
+        The printed L over ``1/T_printed`` at DC (the learning gain it amounts to).
+    gain_range : tuple of float
+        Smallest and largest ``|L_printed · T_printed|`` on the frequency grid.
+    phase_deg : float
+        Largest ``|arg(L_printed · T_printed)|`` (degrees).
+    scaled_first_ratio : float
+        Iteration 1 over iteration 0 with the printed L divided by ``gain_vs_inverse``.
+    """
+
+    error_norms: np.ndarray
+    converged_n: float
+    settle_iterations: int
+    spectral_radius: float
+    gain_vs_inverse: float
+    gain_range: tuple[float, float]
+    phase_deg: float
+    scaled_first_ratio: float
+
+
+def printed_learning(iterations: int = 40) -> PrintedLearning:
+    """Learn with the printed L and C on the printed plant (the campaign's reference).
+
+    The law is the paper's ``uf_j = uf_{j-1} + L e_{j-1}`` (γ = 1, no D), analysed by
+    :func:`graspilc.ilc.analyze` on the lifted loop, so it is what the code would do.
+    """
+    from graspilc.ilc import LearningLaw, analyze, closed_loop
+    from graspilc.loop import force_reference
+
+    P = _printed_tf(PAPER_PLANT_NUM, PAPER_PLANT_DEN)
+    C = _printed_tf(PAPER_C_NUM, PAPER_C_DEN)
+    L = _printed_tf(PAPER_L_NUM, PAPER_L_DEN)
+    T = closed_loop(P, C)
+    dt = SAMPLE_PERIOD_S
+    r = force_reference(PAPER_REFERENCE_N, 90, dt)
+    a = analyze(LearningLaw(L), T, r.size)
+    norms = np.linalg.norm(a.predicted_errors(r, iterations), axis=1)
+    conv = float(np.linalg.norm(a.converged_error(r)))
+    within = np.flatnonzero(norms - conv <= SETTLE_FRACTION * (norms[0] - conv))
+    w = nyquist_grid(dt)
+    lt = freq_response(L, w) * freq_response(T, w)
+    g = float(np.real(dc_gain(L) * dc_gain(T)))
+    scaled = analyze(LearningLaw(L, gain=1.0 / g), T, r.size)
+    first = np.linalg.norm(scaled.predicted_errors(r, 1), axis=1)
+    return PrintedLearning(
+        norms,
+        conv,
+        int(within[0]) if within.size else -1,
+        a.spectral_radius,
+        g,
+        (float(np.abs(lt).min()), float(np.abs(lt).max())),
+        float(np.degrees(np.abs(np.angle(lt))).max()),
+        float(first[1] / first[0]),
+    )
 
 
 @dataclass(frozen=True)
@@ -146,15 +244,19 @@ def reproduce() -> tuple[Design, list[Row]]:
 
     qn, qd, _ = parts(d.Q)
     q_poles = np.roots(qd)
+    printed_q_radii = sorted(set(np.round(np.abs(np.roots(_coeffs(PAPER_Q_DEN))), 3)))[::-1]
     rows.append(
         Row(
             "Q",
-            NOT_CARRIED,
+            tf_text(_coeffs(PAPER_Q_NUM), _coeffs(PAPER_Q_DEN)),
             tf_text(qn, qd, 4),
-            None,
-            f"exact Q = Gc/P has degree {qn.size - 1} over {qd.size - 1}, all poles inside "
-            f"the unit circle (largest |z| = {np.max(np.abs(q_poles)):.4f}): any printed Q with an "
-            "unstable denominator is a misprint, the exact one is stable",
+            matches_printed(qn, PAPER_Q_NUM) and matches_printed(qd, PAPER_Q_DEN),
+            f"exact Q = Gc/P: degree {qn.size - 1} over {qd.size - 1}, all poles inside the "
+            f"unit circle (largest |z| = {np.max(np.abs(q_poles)):.4f}). The printed Q is "
+            f"unstable as printed (poles at |z| = "
+            f"{', '.join(f'{v:.3f}' for v in printed_q_radii)}"
+            f"): a sign slip. Numerator, printed vs exact: "
+            f"{_coefficient_text(qn, PAPER_Q_NUM[:-1])}",
         )
     )
 
@@ -163,29 +265,47 @@ def reproduce() -> tuple[Design, list[Row]]:
     red = reduce_controller(d, 2)
     rn, rd, _ = parts(red.C)
     near_zero = c_poles[np.argmin(np.abs(c_poles - np.roots(pn)[0]))]
+    pc_num = np.polymul(_coeffs(PAPER_PLANT_NUM), _coeffs(PAPER_C_NUM))
+    pc_den = np.polymul(_coeffs(PAPER_PLANT_DEN), _coeffs(PAPER_C_DEN))
+    printed_loop_poles = np.roots(np.polyadd(pc_den, pc_num))
     rows.append(
         Row(
             "C",
-            NOT_CARRIED,
+            tf_text(_coeffs(PAPER_C_NUM), _coeffs(PAPER_C_DEN)),
             tf_text(cn, cd, 4),
-            None,
+            matches_printed(cn, PAPER_C_NUM) and matches_printed(cd, PAPER_C_DEN),
             f"exact C is order {cd.size - 1} with a pole at z = 1 (integral action) and at "
-            f"z = {near_zero.real:.4f} (the plant's zero); its balanced truncation to order 2 is "
-            f"{tf_text(rn, rd, 4)}, moving the closed loop by at most "
-            f"{red.closed_loop_max_deviation:.3g} in |T|",
+            f"z = {near_zero.real:.4f} (the plant's zero); the printed C is order "
+            f"{len(PAPER_C_DEN) - 1} (poles z = "
+            f"{', '.join(f'{v:.3f}' for v in np.sort(np.roots(_coeffs(PAPER_C_DEN)).real)[::-1])}"
+            f"), a reduced C, and it stabilizes the printed P: largest closed-loop pole "
+            f"|z| = {np.max(np.abs(printed_loop_poles)):.3f} (exact design "
+            f"{np.max(np.abs(np.roots(parts(d.T)[1]))):.3f}). Balanced truncation of the exact C "
+            f"to order 2: {tf_text(rn, rd, 4)}, moving |T| by at most "
+            f"{red.closed_loop_max_deviation:.3g}",
         )
     )
 
     ln, ld, _ = parts(d.L)
     lt_err = float(np.max(np.abs(freq_response(d.L, w) * freq_response(d.T, w) - 1.0)))
+    pl = printed_learning()
     rows.append(
         Row(
             "L",
-            NOT_CARRIED,
+            tf_text(_coeffs(PAPER_L_NUM), _coeffs(PAPER_L_DEN)),
             tf_text(ln, ld, 4),
-            None,
+            matches_printed(ln, PAPER_L_NUM) and matches_printed(ld, PAPER_L_DEN),
             f"exact L = 1/Gc is improper by {-relative_degree(d.L)} samples (max |L·Gc - 1| = "
-            f"{lt_err:.1e} on the frequency grid); applied non-causally to the stored error",
+            f"{lt_err:.1e}). The printed L is {pl.gain_vs_inverse:.3f} × 1/T_printed at DC "
+            f"(|L·T_printed| {pl.gain_range[0]:.3f}-{pl.gain_range[1]:.3f}, phase within "
+            f"{pl.phase_deg:.1f} deg; T_printed = the loop the printed C closes): learning with "
+            f"it (γ = 1, no D, 10 N reference) falls by ρ = {pl.spectral_radius:.2f} per "
+            f"iteration, iteration 1 at {100 * pl.error_norms[1] / pl.error_norms[0]:.0f} % of "
+            f"iteration 0, and takes {pl.settle_iterations} iterations to settle "
+            f"(within {100 * SETTLE_FRACTION:.0f} % of its converged {pl.converged_n:.2f} N), "
+            f"at odds with the paper's large first drop; divided by {pl.gain_vs_inverse:.3f} "
+            f"iteration 1 is at {100 * pl.scaled_first_ratio:.1f} %: most likely a misprint by "
+            f"about {1 / pl.gain_vs_inverse:.1f}x",
         )
     )
     return d, rows
