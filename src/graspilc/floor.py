@@ -28,6 +28,8 @@ from graspilc.hands.base import FINGERS, Hand
 from graspilc.store import Store
 
 Array = npt.NDArray[np.float64]
+REPLAY_KEY = 1 << 21
+"""Seed key of replayed grasps (no learning or identification grasp uses it)."""
 CONVERGED_ITERATIONS = (3, 6)
 """Iterations whose mean error norm a campaign's converged error is (first, last)."""
 
@@ -204,8 +206,8 @@ def campaign_floor(
     controllers = [make_tf(*d.C, d.dt) for d in designs if d is not None]
     delays = [relative_degree(make_tf(*d.T, d.dt)) for d in designs if d is not None]
     make = hand_factory or campaign.make_hand
-    oi = config.objects.index(object_name)
-    seeds = [campaign.trial_seed(config.seed, oi, 1 << 21, run, i) for i in range(grasps)]
+    key = campaign.object_key(object_name)
+    seeds = [campaign.trial_seed(config.seed, key, REPLAY_KEY, run, i) for i in range(grasps)]
     with make(config, object_name) as hand:
         r = np.array(
             [
