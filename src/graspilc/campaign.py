@@ -127,9 +127,11 @@ def make_hand(config: CampaignConfig, object_name: str) -> Hand:
         )
     if config.port is None:
         raise ConfigError(_NO_PORT)
+    from graspilc.hands.calibration import default_calibration
     from graspilc.hands.serial import SerialHand
 
-    return SerialHand(config.port, baud=config.baud)
+    # The per-finger force curves of `graspilc hand calibrate`, if it wrote them here.
+    return SerialHand(config.port, baud=config.baud, calibration=default_calibration())
 
 
 def identify(

@@ -725,9 +725,11 @@ def hand_check(
 ) -> None:
     """Handshake with the board and read the five fingertip forces once."""
     from graspilc.hands.base import FINGERS
+    from graspilc.hands.calibration import default_calibration
     from graspilc.hands.serial import check_hand
 
-    result = run_or_fail(lambda: check_hand(port))
+    calibration = run_or_fail(default_calibration)
+    result = run_or_fail(lambda: check_hand(port, calibration=calibration))
     console.print(
         f"{result['port']}: protocol {result['protocol']}, firmware {result['firmware']}",
         highlight=False,
@@ -738,24 +740,125 @@ def hand_check(
         console.print(f"faults: {', '.join(result['faults'])}", highlight=False)
 
 
+@hand_app.command("calibrate")
+def hand_calibrate(
+    port: str = typer.Option(..., "--port", help="Serial port or pyserial URL of the board."),
+    weights: str = typer.Option(
+        "0,0.98,1.96,4.9,9.81,14.7",
+        "--weights",
+        help="Forces of the known weights (N; 100 g = 0.98 N), 0 for an unloaded pad.",
+    ),
+    fingers: str = typer.Option(
+        "thumb,index,middle,ring,little", "--fingers", help="Comma-separated fingers."
+    ),
+    samples: int = typer.Option(20, "--samples", min=1, help="Readings averaged per weight."),
+    out: str | None = typer.Option(
+        None, "--out", help="Calibration file (default: graspilc-calibration.json here)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
+) -> None:
+    """Known weights on each fingertip: record raw counts, fit a force curve per finger.
+
+    The curve is F = a G^b in the FSR's conductance G (the datasheet's log-log line;
+    b = 1 is conductance proportional to force). The file it writes is used by the serial
+    backend (`graspilc run --backend serial`, `graspilc hand check`) from then on.
+    """
+    from rich.table import Table
+
+    from graspilc.hands.calibration import DEFAULT_CALIBRATION_PATH, calibrate
+    from graspilc.hands.serial import SerialHand
+
+    forces = floats(weights, "--weights")
+    names = [f.strip() for f in fingers.split(",") if f.strip()]
+
+    def place(finger: str, force_n: float) -> None:
+        what = "nothing" if force_n == 0 else f"{force_n:g} N ({force_n / 9.80665 * 1e3:.0f} g)"
+        err_console.print(f"put {what} on the {finger}'s pad alone, then press Enter", end="")
+        sys.stdin.readline()
+
+    def job() -> Any:
+        with SerialHand(port) as hand:
+            cal = calibrate(hand, place, forces, names, samples, source=port)
+        return cal, cal.save(out or DEFAULT_CALIBRATION_PATH)
+
+    cal, path = run_or_fail(job)
+    if as_json:
+        print_json(cal.as_dict() | {"path": str(path)})
+        return
+    for name, curve in cal.curves.items():
+        table = Table(
+            "weight (N)",
+            "counts (mean ± std)",
+            "calibrated (N)",
+            "residual (N)",
+            "datasheet (N)",
+            title=f"{name}: F = {curve.a_n:.4g} G^{curve.b:.4f} (G in µS)",
+        )
+        for pt in curve.points:
+            table.add_row(
+                f"{pt.force_n:g}",
+                f"{pt.counts_mean:.1f} ± {pt.counts_std:.1f}",
+                f"{pt.fitted_n:.3f}",
+                f"{pt.residual_n:+.3f}",
+                f"{pt.datasheet_n:.3f}",
+            )
+        console.print(table)
+        console.print(
+            f"RMS residual {curve.rms_residual_n:.3f} N (best line F = a G: "
+            f"{curve.linear_rms_n:.3f} N)",
+            highlight=False,
+        )
+    console.print(f"wrote {path}; the serial backend uses it from now on", highlight=False)
+
+
 @app.command()
 def emulate(
-    backend: str = typer.Option("lti", "--backend", help="Backend behind the board: lti, mujoco."),
+    backend: str = typer.Option(
+        "lti", "--backend", help="Backend behind the board: lti, mujoco, bench (weights)."
+    ),
     object_name: str = typer.Option("spool", "--object", help="Object in the hand."),
     seed: int = typer.Option(0, "--seed", help="Seed of the backend."),
+    fsr_exponent: float = typer.Option(
+        1.0, "--fsr-exponent", help="FSR conductance ~ force^this (1: the datasheet's)."
+    ),
+    fsr_ohm: float = typer.Option(
+        2000.0, "--fsr-ohm", help="FSR resistance at full scale (ohm; datasheet 2000)."
+    ),
+    weights: str = typer.Option(
+        "0,0.98,1.96,4.9,9.81,14.7", "--weights", help="bench: the weights, as calibrate asks."
+    ),
+    fingers: str = typer.Option(
+        "thumb,index,middle,ring,little", "--fingers", help="bench: fingers, as calibrate asks."
+    ),
 ) -> None:
-    """Emulate the hand's board on a pseudo-terminal until Ctrl+C."""
-    if backend not in ("lti", "mujoco"):
-        fail(f"--backend: expected lti or mujoco, found {backend!r}")
+    """Emulate the hand's board on a pseudo-terminal until Ctrl+C.
+
+    --backend bench is the calibration bench: an open hand whose pads carry the weights in
+    the order `graspilc hand calibrate` asks for them; with --fsr-exponent/--fsr-ohm its
+    sensors are off the datasheet's curve, as a real part is.
+    """
+    if backend not in ("lti", "mujoco", "bench"):
+        fail(f"--backend: expected lti, mujoco or bench, found {backend!r}")
     from graspilc.campaign import make_hand
     from graspilc.config import make_config
+    from graspilc.hands.base import Hand
+    from graspilc.hands.calibration import WeightBench
     from graspilc.hands.emulator import Emulator
+    from graspilc.hands.fsr import FsrSpec
 
-    config = run_or_fail(
-        lambda: make_config({"backend": backend, "objects": [object_name], "seed": seed})
+    spec = run_or_fail(
+        lambda: FsrSpec(resistance_at_full_scale_ohm=fsr_ohm, conductance_exponent=fsr_exponent)
     )
-    hand = run_or_fail(lambda: make_hand(config, object_name))
-    with Emulator(hand) as emulator:
+    hand: Hand
+    if backend == "bench":
+        names = [f.strip() for f in fingers.split(",") if f.strip()]
+        hand = WeightBench(floats(weights, "--weights"), names, seed=seed)
+    else:
+        config = run_or_fail(
+            lambda: make_config({"backend": backend, "objects": [object_name], "seed": seed})
+        )
+        hand = run_or_fail(lambda: make_hand(config, object_name))
+    with Emulator(hand, spec=spec) as emulator:
         console.print(f"emulating the hand ({backend}, {object_name}) on", highlight=False)
         sys.stdout.write(emulator.path + "\n")
         sys.stdout.flush()

@@ -301,7 +301,9 @@ class Emulator:
     seed : int
         Seed of the fault-injection generator.
     spec : FsrSpec
-        Sensor channel for encoding forces as counts; must match the host's.
+        The fingertip sensors' curve, for encoding forces as counts. The datasheet's by
+        default, as the host assumes; a part off it (``FsrSpec(conductance_exponent=1.15,
+        ...)``) emulates a hand that needs ``graspilc hand calibrate``.
     watchdog_s : float, optional
         Wall time without a command after which the armed board trips its watchdog (s);
         default: the configured ``watchdog_periods`` times the configured period.
@@ -513,7 +515,12 @@ class Emulator:
 
 @contextlib.contextmanager
 def emulated_port(
-    hand: Hand, *, link: LinkFaults | None = None, seed: int = 0, watchdog_s: float | None = None
+    hand: Hand,
+    *,
+    link: LinkFaults | None = None,
+    seed: int = 0,
+    watchdog_s: float | None = None,
+    spec: FsrSpec = DEFAULT_FSR,
 ) -> Iterator[str]:
     """Run an :class:`Emulator` around ``hand`` and yield its pseudo-terminal path.
 
@@ -522,5 +529,5 @@ def emulated_port(
     >>> with emulated_port(hand) as port, SerialHand(port) as serial_hand:  # doctest: +SKIP
     ...     reading = serial_hand.reset()
     """
-    with Emulator(hand, link=link, seed=seed, watchdog_s=watchdog_s) as emulator:
+    with Emulator(hand, link=link, seed=seed, watchdog_s=watchdog_s, spec=spec) as emulator:
         yield emulator.path

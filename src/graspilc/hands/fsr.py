@@ -9,6 +9,12 @@ Model: FSR conductance is close to proportional to force over its useful range
 (Interlink FSR 402 integration guide), ``R_fsr = k / F``. In the divider the FSR is on
 the supply side and the fixed resistor to ground, so
 ``V = Vref * R_m / (R_m + R_fsr)`` and ``counts = round((2**bits - 1) * V / Vref)``.
+
+A real FSR departs from the datasheet line: part-to-part spread of its resistance and a
+conductance that grows a little faster or slower than the force. ``FsrSpec`` describes
+such a part with ``conductance_exponent`` (``G = (F / F_fs)**α / R_fs``, α = 1 being the
+datasheet's line) so a simulated hand can carry a sensor that needs calibrating
+(:mod:`graspilc.hands.calibration`).
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ class FsrSpec:
         ADC resolution (the ATmega328P has 10 bits).
     pad_area_mm2 : float
         Active area of the pad (mm²), used by simulations that compute pressure.
+    conductance_exponent : float
+        α in ``G = (F / full_scale_n)**α / resistance_at_full_scale_ohm``; 1 is the
+        datasheet's conductance proportional to force.
     """
 
     full_scale_n: float = 19.62
@@ -44,6 +53,14 @@ class FsrSpec:
     resistance_at_full_scale_ohm: float = 2_000.0
     adc_bits: int = 10
     pad_area_mm2: float = 40.0
+    conductance_exponent: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0.2 <= self.conductance_exponent <= 5.0:
+            raise DataError(
+                f"conductance_exponent: expected 0.2..5 (1 for the datasheet's FSR), found "
+                f"{self.conductance_exponent}"
+            )
 
     @property
     def max_counts(self) -> int:
@@ -75,6 +92,8 @@ def force_to_counts(force_n: npt.ArrayLike, spec: FsrSpec = DEFAULT_FSR) -> npt.
         Counts in ``0 .. spec.max_counts``, same shape as ``force_n``.
     """
     f = np.clip(np.asarray(force_n, dtype=float), 0.0, spec.full_scale_n)
+    if spec.conductance_exponent != 1.0:  # a part off the datasheet's line
+        f = spec.full_scale_n * (f / spec.full_scale_n) ** spec.conductance_exponent
     # V/Vref = Rm/(Rm + k/F) = F Rm/(F Rm + k): well defined at F = 0 (no contact).
     ratio = f * spec.divider_ohm / (f * spec.divider_ohm + spec.k_ohm_n)
     return np.rint(ratio * spec.max_counts).astype(np.int64)
@@ -106,7 +125,10 @@ def counts_to_force(counts: npt.ArrayLike, spec: FsrSpec = DEFAULT_FSR) -> npt.N
         # Invert V/Vref = F Rm/(F Rm + k): F = k c / (Rm (cmax - c)).
         f = spec.k_ohm_n * c / (spec.divider_ohm * (spec.max_counts - c))
     f = np.where(c >= spec.max_counts, spec.full_scale_n, f)
-    return np.clip(np.nan_to_num(f, nan=0.0), 0.0, spec.full_scale_n)
+    f = np.clip(np.nan_to_num(f, nan=0.0), 0.0, spec.full_scale_n)
+    if spec.conductance_exponent != 1.0:
+        f = spec.full_scale_n * (f / spec.full_scale_n) ** (1.0 / spec.conductance_exponent)
+    return f
 
 
 def read_force(

@@ -30,6 +30,7 @@ import serial.tools.list_ports
 from graspilc.errors import HandError, ProtocolError
 from graspilc.hands import protocol as p
 from graspilc.hands.base import SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLimits
+from graspilc.hands.calibration import Calibration
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force, force_to_counts
 
 M = p.MsgType
@@ -103,6 +104,11 @@ class SerialHand(Hand):
         Periods without a command after which the board opens the hand and latches a fault.
     spec : FsrSpec
         Sensor channel for converting counts to newtons.
+    calibration : Calibration, optional
+        Per-finger curves from ``graspilc hand calibrate``
+        (:mod:`graspilc.hands.calibration`); they replace the datasheet's ``spec`` curve
+        for the fingers they cover. The raw counts of the latest reading are in
+        :attr:`counts`.
     baud : int
         Serial speed (baud); the firmware uses 115200.
     frame_timeout_s : float, optional
@@ -129,6 +135,7 @@ class SerialHand(Hand):
         period_s: float = SAMPLE_PERIOD_S,
         watchdog_periods: int = 10,
         spec: FsrSpec = DEFAULT_FSR,
+        calibration: Calibration | None = None,
         baud: int = BAUDRATE,
         frame_timeout_s: float | None = None,
         handshake_timeout_s: float = 4.0,
@@ -138,6 +145,9 @@ class SerialHand(Hand):
         self.limits = limits or SafetyLimits()
         self.period_s = period_s
         self.spec = spec
+        self.calibration = calibration
+        self.counts = np.zeros(self.n_fingers, dtype=np.int64)
+        """Raw ADC counts of the latest reading."""
         self.frame_timeout_s = 3 * period_s if frame_timeout_s is None else frame_timeout_s
         self.max_missed_frames = max_missed_frames
         self.trial_faults = Fault.NONE
@@ -393,9 +403,14 @@ class SerialHand(Hand):
             if np.any(counts > self.spec.max_counts):
                 flags |= Fault.SENSOR
                 counts = np.minimum(counts, self.spec.max_counts)
+            self.counts = counts
             return Reading(
                 time_s=tick * self.period_s,
-                force_n=counts_to_force(counts, self.spec),
+                force_n=(
+                    counts_to_force(counts, self.spec)
+                    if self.calibration is None
+                    else self.calibration.force_n(counts)
+                ),
                 servo_deg=np.asarray(fields[9:14], dtype=float),
                 faults=flags,
                 sequence=tick,
