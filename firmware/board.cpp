@@ -33,10 +33,13 @@ void Board::begin() {
   tick_ = 0;
   next_us_ = 0;
   tick_now_ = true;
+  settle_ = 0;
   for (uint8_t i = 0; i < N_FINGERS; ++i) applied_[i] = config_.open_cdeg;
   open_all();
   servo_changed_ = true;  // write the open position once at boot
 }
+
+void Board::restarted(uint8_t reset_cause) { fault(CODE_RESTARTED, reset_cause); }
 
 void Board::receive(uint8_t byte) {
   if (byte == 0) {
@@ -121,7 +124,9 @@ void Board::dispatch(uint8_t type, uint16_t seq, const uint8_t* body) {
     case MSG_RESET:
       open_all();
       latched_ = false;
-      armed_ = true;
+      // Arms after holding the hand open: the first telemetry of a trial must not show the
+      // force the last grasp left on the pads (the fingers take time to let go).
+      settle_ = (uint8_t)((RESET_SETTLE_US + config_.period_us - 1) / config_.period_us);
       rx_error_ = false;
       tick_ = 0;
       missed_ = 0;
@@ -187,6 +192,14 @@ bool Board::due(uint32_t now_us) {
 
 void Board::tick(const uint16_t counts[N_FINGERS]) {
   apply(counts);
+  if (settle_ > 0) {
+    if (--settle_ == 0) {  // the next tick is tick 0, with the hand open
+      for (uint8_t i = 0; i < N_FINGERS; ++i) target_[i] = config_.open_cdeg;
+      armed_ = true;
+      fresh_ = true;
+    }
+    return;
+  }
   report(counts);
 }
 
@@ -264,6 +277,7 @@ void Board::reject(uint8_t code, uint16_t detail) {
 
 void Board::open_all() {
   armed_ = false;
+  settle_ = 0;
   for (uint8_t i = 0; i < N_FINGERS; ++i) {
     target_[i] = config_.open_cdeg;
     if (applied_[i] != config_.open_cdeg) servo_changed_ = true;

@@ -21,11 +21,15 @@ class Board {
 
   // Boot state: default configuration, every finger open, disarmed until RESET.
   void begin();
+  // Tells the host the board has (re)started, e.g. after its hardware watchdog fired: its
+  // configuration and the trial are gone. reset_cause: the AVR's MCUSR at boot.
+  void restarted(uint8_t reset_cause);
   // One received byte; a 0x00 completes a frame, which is checked and handled.
   void receive(uint8_t byte);
   // Sample clock: true once per period (and at once after RESET or CONFIGURE).
   bool due(uint32_t now_us);
-  // One sample: apply() with the FSR counts just read, then report() them.
+  // One sample: apply() with the FSR counts just read, then report() them; after RESET
+  // the first ticks only hold the hand open (RESET_SETTLE_US) and report nothing.
   void tick(const uint16_t counts[N_FINGERS]);
   // Watchdog, force reflex and range limits: the positions to hold for the next period.
   void apply(const uint16_t counts[N_FINGERS]);
@@ -39,6 +43,7 @@ class Board {
   const Config& config() const { return config_; }
   bool armed() const { return armed_; }
   bool latched() const { return latched_; }
+  bool settling() const { return settle_ > 0; }
   uint32_t tick_count() const { return tick_; }
 
  private:
@@ -70,6 +75,7 @@ class Board {
   uint32_t tick_;
   uint32_t next_us_;
   bool tick_now_;
+  uint8_t settle_;  // silent ticks left before tick 0 of a trial
   int16_t target_[N_FINGERS];
   int16_t applied_[N_FINGERS];
 };

@@ -11,11 +11,15 @@
 namespace gp {
 
 const uint8_t PROTOCOL_VERSION = 1;
-const uint8_t FIRMWARE_MAJOR = 1;
+const uint8_t FIRMWARE_MAJOR = 2;
 const uint8_t FIRMWARE_MINOR = 0;
 const uint8_t FIRMWARE_PATCH = 0;
 const uint8_t N_FINGERS = 5;
 const uint8_t ADC_BITS = 10;
+
+// After RESET the board holds every finger open this long before its first telemetry, so
+// that a trial never starts from the force the last grasp left on the pads.
+const uint32_t RESET_SETTLE_US = 500000;
 
 const uint8_t HEADER_LEN = 4;  // version u8, type u8, seq u16
 const uint8_t CRC_LEN = 2;
@@ -28,7 +32,8 @@ enum MsgType {
   MSG_CONFIGURE = 0x02,  // host: Config (14 bytes)
   MSG_COMMAND = 0x03,    // host: 5 x float64 degrees
   MSG_RESET = 0x04,      // host: has_seed u8, seed u64 (for emulated backends); clears the
-                         // fault latch, arms, tick counter to 0
+                         // fault latch, holds the hand open RESET_SETTLE_US, then arms
+                         // and reports tick 0
   MSG_RELEASE = 0x05,    // host: empty; open every finger and disarm
   MSG_INFO = 0x81,       // board: protocol, fw major/minor/patch, fingers, adc bits, hard range
   MSG_CONFIG = 0x82,     // board: the accepted Config, echoed
@@ -58,7 +63,8 @@ enum FaultCode {
   CODE_BAD_FRAME = 2,
   CODE_BAD_MESSAGE = 3,
   CODE_BAD_CONFIG = 4,  // detail: index of the first bad Config field
-  CODE_STALE = 5        // a COMMAND whose seq is not newer than the last one; detail: its seq
+  CODE_STALE = 5,       // a COMMAND whose seq is not newer than the last one; detail: its seq
+  CODE_RESTARTED = 6    // sent once at boot; detail: the reset cause (MCUSR, 8 = watchdog)
 };
 
 struct Config {

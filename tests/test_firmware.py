@@ -61,6 +61,14 @@ class CBoard:
         n = self.lib.gl_take_tx(buf, ctypes.c_size_t(len(buf)))
         return buf.raw[:n]
 
+    def settle(self, counts: list[int] | None = None) -> int:
+        """The silent ticks after RESET (the hand held open); returns how many."""
+        n = 0
+        while self.lib.gl_settling():
+            self.tick(counts or [0] * 5)
+            n += 1
+        return n
+
     def servo(self) -> list[int]:
         out = (ctypes.c_int16 * 5)()
         self.lib.gl_servo(out)
@@ -155,6 +163,7 @@ def test_damaged_frames_are_refused_and_reported(board: CBoard) -> None:
 def test_commands_are_clamped_to_the_configured_range(board: CBoard) -> None:
     board.receive(p.message(M.CONFIGURE, 0, 56_800, 10, 840, 1000, 9000, 2000))
     board.receive(p.message(M.RESET, 1, 0, 0))
+    board.settle()
     board.tick([0] * 5)
     assert board.servo() == [2000] * 5
     board.receive(p.message(M.COMMAND, 2, -50.0, 5.0, 45.004, 89.996, 400.0))
@@ -181,6 +190,7 @@ def test_configuration_outside_the_hard_range_is_refused(board: CBoard) -> None:
 def test_watchdog_opens_the_hand_and_latches_until_reset(board: CBoard) -> None:
     board.receive(p.message(M.CONFIGURE, 0, 56_800, 3, 840, 0, 18000, 0))
     board.receive(p.message(M.RESET, 1, 0, 0))
+    board.settle()
     board.tick([0] * 5)
     board.receive(p.message(M.COMMAND, 2, *[30.0] * 5))
     board.tick([0] * 5)
@@ -197,6 +207,7 @@ def test_watchdog_opens_the_hand_and_latches_until_reset(board: CBoard) -> None:
     assert (M.FAULT, (p.FaultCode.WATCHDOG, 3)) in msgs
     assert msgs[-1][1][2] & 1 and msgs[-1][1][1] == 3  # WATCHDOG bit, command acknowledged
     board.receive(p.message(M.RESET, 4, 0, 0))
+    board.settle()
     board.tick([0] * 5)
     assert board.messages()[-1][1][:3] == (0, 4, 0)  # tick 0, reset acknowledged, no fault
     assert not board.lib.gl_latched()
@@ -204,6 +215,7 @@ def test_watchdog_opens_the_hand_and_latches_until_reset(board: CBoard) -> None:
 
 def test_force_reflex_lets_a_finger_open_but_not_close(board: CBoard) -> None:
     board.receive(p.message(M.RESET, 1, 0, 0))
+    board.settle()
     board.tick([0] * 5)
     board.receive(p.message(M.COMMAND, 2, *[50.0] * 5))
     board.tick([0] * 5)
@@ -216,6 +228,7 @@ def test_force_reflex_lets_a_finger_open_but_not_close(board: CBoard) -> None:
 
 def test_stale_and_duplicate_commands_never_act(board: CBoard) -> None:
     board.receive(p.message(M.RESET, 10, 0, 0))
+    board.settle()
     board.tick([0] * 5)
     board.receive(p.message(M.COMMAND, 12, *[20.0] * 5))
     board.receive(p.message(M.COMMAND, 11, *[90.0] * 5))  # overtaken
@@ -242,6 +255,8 @@ def test_python_twin_sends_the_same_bytes_as_the_firmware(board: CBoard) -> None
     rng = np.random.default_rng(7)
     out: list[bytes] = []
     twin = BoardLogic(lambda data, _type: out.append(data))
+    board.lib.gl_restarted(8)
+    twin.restarted(8)
     script = [
         p.message(M.HELLO, 0),
         p.message(M.CONFIGURE, 1, 56_800, 4, 700, 0, 15_000, 500),

@@ -80,7 +80,7 @@ def test_trials_through_the_emulator_equal_trials_on_the_backend() -> None:
     expected = [run_trial(direct, seed) for seed in (11, 12)]
     start = time.monotonic()
     with emulated_port(ToyHand()) as port, SerialHand(port, **FAST) as hand:
-        assert (hand.info.protocol, hand.info.firmware_text) == (1, "1.0.0")
+        assert (hand.info.protocol, hand.info.firmware_text) == (1, "2.0.0")
         got = [run_trial(hand, seed) for seed in (11, 12)]
         assert hand.trial_faults == Fault.NONE
     assert time.monotonic() - start < 5.0
@@ -224,7 +224,7 @@ def test_a_port_without_the_board_times_out() -> None:
 def test_cli_hand_check_prints_versions_and_forces(emulator: Emulator) -> None:
     result = CliRunner().invoke(app, ["hand", "check", "--port", emulator.path])
     assert result.exit_code == 0, result.output
-    assert "protocol 1, firmware 1.0.0" in result.output
+    assert "protocol 1, firmware 2.0.0" in result.output
     assert "0.000 0.000 0.000 0.000 0.000" in result.output
 
 

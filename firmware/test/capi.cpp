@@ -50,4 +50,6 @@ size_t gl_take_tx(uint8_t* out, size_t cap) {
 void gl_servo(int16_t* out) { memcpy(out, board.servo_cdeg(), sizeof(int16_t) * gp::N_FINGERS); }
 int gl_armed() { return board.armed(); }
 int gl_latched() { return board.latched(); }
+int gl_settling() { return board.settling(); }
+void gl_restarted(uint8_t cause) { board.restarted(cause); }
 }

@@ -813,6 +813,13 @@ def hand_calibrate(
 
 @app.command()
 def emulate(
+    firmware: bool = typer.Option(
+        False,
+        "--firmware",
+        help="Run the real AVR firmware on simavr's ATmega328P (ELF given after it, or built "
+        "with make -C firmware).",
+    ),
+    elf: str | None = typer.Argument(None, help="Firmware ELF for --firmware.", show_default=False),
     backend: str = typer.Option(
         "lti", "--backend", help="Backend behind the board: lti, mujoco, bench (weights)."
     ),
@@ -830,21 +837,36 @@ def emulate(
     fingers: str = typer.Option(
         "thumb,index,middle,ring,little", "--fingers", help="bench: fingers, as calibrate asks."
     ),
+    speed: float = typer.Option(
+        1.0, "--speed", help="--firmware: chip clock against real time (0: as fast as possible)."
+    ),
+    as_json: bool = typer.Option(
+        False, "--json", help="First stdout line: one JSON object with the port."
+    ),
 ) -> None:
-    """Emulate the hand's board on a pseudo-terminal until Ctrl+C.
+    """Emulate the hand's board on a pseudo-terminal until Ctrl+C or SIGTERM.
 
+    Without --firmware the board is graspilc's Python twin of the firmware, stepped in
+    lockstep with the host's commands; with --firmware it is the AVR build itself on an
+    emulated chip, its servo pulses driving the backend and the backend's forces its ADC.
     --backend bench is the calibration bench: an open hand whose pads carry the weights in
     the order `graspilc hand calibrate` asks for them; with --fsr-exponent/--fsr-ohm its
     sensors are off the datasheet's curve, as a real part is.
     """
+    import signal
+    import time
+
     if backend not in ("lti", "mujoco", "bench"):
         fail(f"--backend: expected lti, mujoco or bench, found {backend!r}")
+    if elf is not None and not firmware:
+        fail(f"expected --firmware before the ELF {elf!r}, found it alone; add --firmware")
     from graspilc.campaign import make_hand
     from graspilc.config import make_config
     from graspilc.hands.base import Hand
     from graspilc.hands.calibration import WeightBench
     from graspilc.hands.emulator import Emulator
     from graspilc.hands.fsr import FsrSpec
+    from graspilc.hands.simavr import FirmwareEmulator
 
     spec = run_or_fail(
         lambda: FsrSpec(resistance_at_full_scale_ohm=fsr_ohm, conductance_exponent=fsr_exponent)
@@ -858,15 +880,38 @@ def emulate(
             lambda: make_config({"backend": backend, "objects": [object_name], "seed": seed})
         )
         hand = run_or_fail(lambda: make_hand(config, object_name))
-    with Emulator(hand, spec=spec) as emulator:
-        console.print(f"emulating the hand ({backend}, {object_name}) on", highlight=False)
-        sys.stdout.write(emulator.path + "\n")
-        sys.stdout.flush()
-        try:
-            while not emulator.join(0.5):
-                pass
-        except KeyboardInterrupt:
-            console.print("stopped")
+
+    def stop(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    running: Callable[[], bool]
+    close: Callable[[], None]
+    if firmware:
+        chip = run_or_fail(lambda: FirmwareEmulator(hand, elf, speed=speed, spec=spec, seed=seed))
+        running, close = (lambda: chip.chip.running), chip.close
+        info: dict[str, Any] = {"port": chip.port, "board": "firmware", "elf": str(chip.chip.elf)}
+    else:
+        twin = Emulator(hand, spec=spec).start()
+        running, close = (lambda: not twin.join(0.0)), twin.stop
+        info = {"port": twin.path, "board": "python"}
+    info |= {"backend": backend, "object": object_name, "seed": seed}
+    if as_json:
+        sys.stdout.write(json.dumps(info) + "\n")
+    else:
+        console.print(f"emulating the hand ({info['board']} board, {backend}, {object_name}) on",
+                      highlight=False)  # fmt: skip
+        sys.stdout.write(info["port"] + "\n")
+    sys.stdout.flush()
+    try:
+        while running():
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        run_or_fail(close)
+    if not as_json:
+        console.print("stopped")
 
 
 # --- graspilc simulate (graspilc.ilc.study on the model-based hand) ---

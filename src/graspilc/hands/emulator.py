@@ -83,9 +83,15 @@ class BoardLogic:
         self.latched = False
         self.missed = 0
         self.tick_count = 0
+        self.settle = 0
+        """Silent ticks left after RESET before tick 0 (the hand held open)."""
         self.reset_seed: int | None = None
         self.applied = np.full(p.N_FINGERS, self.open_cdeg, dtype=np.int64)
         self._open_all()
+
+    def restarted(self, reset_cause: int) -> None:
+        """Tell the host the board has (re)started (FAULT RESTARTED with the reset cause)."""
+        self._send(M.FAULT, int(p.FaultCode.RESTARTED), reset_cause)
 
     @property
     def open_cdeg(self) -> int:
@@ -148,7 +154,7 @@ class BoardLogic:
             self.reset_seed = seed if has_seed else None
             self._open_all()
             self.latched = False
-            self.armed = True
+            self.settle = -(-p.RESET_SETTLE_US // self.config[0])  # ceil: periods held open
             self._rx_error = False
             self.tick_count = 0
             self.missed = 0
@@ -179,8 +185,20 @@ class BoardLogic:
         return M.CONFIGURE
 
     def tick(self, counts: npt.ArrayLike) -> None:
-        """One sample: :meth:`apply` with the FSR counts just read, then :meth:`report`."""
+        """One sample: :meth:`apply` with the FSR counts just read, then :meth:`report`.
+
+        After RESET the first ticks only hold the hand open and report nothing, for
+        :data:`graspilc.hands.protocol.RESET_SETTLE_US`; then the board arms.
+        """
         self.apply(counts)
+        if self.settle > 0:
+            self.settle -= 1
+            if self.settle == 0:  # the next tick is tick 0, with the hand open
+                self.target_cdeg = np.full(p.N_FINGERS, self.open_cdeg, dtype=np.int64)
+                self.target_deg = self.target_cdeg / p.CENTIDEG_PER_DEG
+                self.armed = True
+                self._fresh = True
+            return
         self.report(counts)
 
     def apply(self, counts: npt.ArrayLike) -> npt.NDArray[np.int64]:
@@ -252,6 +270,7 @@ class BoardLogic:
 
     def _open_all(self) -> None:
         self.armed = False
+        self.settle = 0
         self.target_cdeg = np.full(p.N_FINGERS, self.open_cdeg, dtype=np.int64)
         self.target_deg = self.target_cdeg / p.CENTIDEG_PER_DEG
         self.applied = self.target_cdeg.copy()
@@ -417,7 +436,9 @@ class Emulator:
             reading = self.hand.reset() if seed is None else self.hand.reset(seed=seed)
             self._ready = True
             self._counts = force_to_counts(reading.force_n, self.spec)
-            board.apply(self._counts)  # the reset tick: open, reflex on the placed object
+            while board.settle:  # the board holds the hand open; the backend's reset is that
+                board.tick(self._counts)
+            board.apply(self._counts)  # tick 0: open, reflex on the placed object
             self._record(reading.servo_deg)
             board.report(self._counts, int(reading.faults), reading.servo_deg, reading.sequence)
         elif accepted is M.COMMAND:

@@ -30,8 +30,12 @@ from graspilc.errors import ProtocolError
 PROTOCOL_VERSION = 1
 """Version byte of every frame; the board and the host must agree."""
 
-FIRMWARE_MAJOR = 1
+FIRMWARE_MAJOR = 2
 """Firmware major version this host speaks to; minor and patch may differ."""
+
+RESET_SETTLE_US = 500_000
+"""After RESET the board holds every finger open this long (us) before its first telemetry,
+so that a trial never starts from the force the last grasp left on the pads."""
 
 N_FINGERS = 5
 HEADER = struct.Struct("<BBH")
@@ -66,6 +70,7 @@ class FaultCode(enum.IntEnum):
     BAD_MESSAGE = 3  # valid frame, but unknown type, wrong version, wrong body or stale seq
     BAD_CONFIG = 4  # CONFIGURE refused; detail is the index of the first bad field
     STALE = 5  # a COMMAND whose seq is not newer than the last accepted; detail is its seq
+    RESTARTED = 6  # sent once at boot; detail is the AVR's reset cause (MCUSR: 8 = watchdog)
 
 
 CONFIG_BODY = struct.Struct("<IHHhhh")

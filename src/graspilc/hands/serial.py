@@ -44,6 +44,7 @@ _FAULT_CODES = {
     p.FaultCode.BAD_FRAME: Fault.LOST_FRAMES,
     p.FaultCode.BAD_MESSAGE: Fault.LOST_FRAMES,
     p.FaultCode.STALE: Fault.LOST_FRAMES,
+    p.FaultCode.RESTARTED: Fault.WATCHDOG,  # e.g. its hardware watchdog: the hand opened
 }
 _CONFIG_FIELDS = ("period_us", "watchdog_periods", "reflex_counts", "min_cdeg", "max_cdeg",
                   "open_cdeg")  # fmt: skip
@@ -161,6 +162,8 @@ class SerialHand(Hand):
         self._queue: list[p.Frame | ProtocolError] = []
         self._releasing = False
         self._armed = False  # reset() since the last confirmed release
+        self._restarted = False  # the board rebooted since it was configured
+        self._watchdog_periods = watchdog_periods
         try:
             self._port: serial.SerialBase | None = serial.serial_for_url(
                 port, baudrate=baud, timeout=POLL_S, write_timeout=self.frame_timeout_s
@@ -182,8 +185,10 @@ class SerialHand(Hand):
     def reset(self, seed: int | None = None) -> Reading:
         """Clear the board's fault latch, arm it, and return the reading of tick 0.
 
-        The board opens every finger; placing the object is up to the operator (or the
-        emulator's backend).
+        The board opens every finger and holds them open for
+        :data:`~graspilc.hands.protocol.RESET_SETTLE_US` before it reads tick 0, so the
+        reading is of an open hand, not of the force the last grasp left on the pads;
+        placing the object is up to the operator (or the emulator's backend).
 
         Parameters
         ----------
@@ -197,6 +202,8 @@ class SerialHand(Hand):
                 f"expected a trial seed in 0..2**64-1, found {seed}; pass a smaller one"
             )
         try:
+            if self._restarted:  # a rebooted board runs its defaults: configure it again
+                self._configure(self._watchdog_periods)
             port.reset_input_buffer()
             self._reader.clear()
             for _ in range(self.max_missed_frames):
@@ -368,6 +375,7 @@ class SerialHand(Hand):
                 frame, echo = got
                 if frame.type == M.CONFIG and echo == fields:
                     self._take_pending()  # noise from before the handshake is not a fault
+                    self._restarted = False
                     return
                 if frame.type == M.FAULT and echo[0] == p.FaultCode.BAD_CONFIG:
                     name = _CONFIG_FIELDS[echo[1]] if echo[1] < len(_CONFIG_FIELDS) else echo[1]
@@ -383,10 +391,17 @@ class SerialHand(Hand):
         )
 
     def _await_telemetry(self, seq: int, resync: bool = False) -> Reading | None:
-        """The telemetry frame that acknowledges message ``seq``, or None at the deadline."""
+        """The telemetry frame that acknowledges message ``seq``, or None at the deadline.
+
+        ``resync``: the answer to RESET, which comes after the board held the hand open for
+        :data:`~graspilc.hands.protocol.RESET_SETTLE_US` (waited for twice, for a board
+        emulated slower than real time).
+        """
+        timeout = self.frame_timeout_s
         if resync:
             self._rx_seq = None
-        deadline = time.monotonic() + self.frame_timeout_s
+            timeout += 2 * p.RESET_SETTLE_US / 1e6
+        deadline = time.monotonic() + timeout
         while (got := self._next(deadline)) is not None:
             frame, fields = got
             if frame.type != M.TELEMETRY:
@@ -432,6 +447,9 @@ class SerialHand(Hand):
                 if isinstance(item, ProtocolError):
                     self._pending |= Fault.LOST_FRAMES
                     continue
+                if item.type == M.FAULT and item.body[:1] == bytes([p.FaultCode.RESTARTED]):
+                    self._rx_seq = None  # it counts its frames from 0 again
+                    self._restarted = True
                 if self._rx_seq is not None and item.seq != (self._rx_seq + 1) & 0xFFFF:
                     self._pending |= Fault.LOST_FRAMES
                     if not p.is_newer(item.seq, self._rx_seq):

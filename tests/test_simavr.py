@@ -1,0 +1,329 @@
+"""The AVR firmware itself on simavr's ATmega328P: its UART on a pty, its pins measured.
+
+With CI=true a missing simavr fails these tests instead of skipping them.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+from numpy.testing import assert_allclose, assert_array_equal
+
+from graspilc.hands import protocol as p
+from graspilc.hands.base import Fault
+from graspilc.hands.fsr import counts_to_force, force_to_counts
+from graspilc.hands.serial import SerialHand
+from graspilc.hands.simavr import Chip, ServoCalibration, Tick, build_firmware, build_harness
+
+M = p.MsgType
+PERIOD_US = 56_800
+SETTLE_TICKS = -(-p.RESET_SETTLE_US // PERIOD_US)
+CAL = ServoCalibration.from_pins_h()
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+@pytest.fixture(scope="module")
+def elf() -> Path:
+    if not Path("/usr/include/simavr/sim_avr.h").exists():
+        message = "simavr not installed (apt-get install simavr libsimavr-dev libelf-dev)"
+        if IN_CI:
+            pytest.fail(message)
+        pytest.skip(message)
+    build_harness()
+    return build_firmware()
+
+
+class Pins:
+    """The analog side of the board: what A0..A4 read, and what the harness saw per tick."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(5, dtype=np.int64)
+        self.ticks: list[Tick] = []
+        self.sampled: list[np.ndarray] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, tick: Tick) -> np.ndarray:
+        with self.lock:
+            counts = self.counts_for(len(self.ticks), tick)
+            self.ticks.append(tick)
+            self.sampled.append(counts)
+            return counts
+
+    def counts_for(self, n: int, tick: Tick) -> np.ndarray:
+        return self.counts.copy()
+
+
+class Numbered(Pins):
+    """Each tick's counts name the tick: A0 + 512 A1 is its index, A2..A4 are seeded noise."""
+
+    def __init__(self, seed: int = 0, high: int = 1024) -> None:
+        super().__init__()
+        self.rng = np.random.default_rng(seed)
+        self.high = high
+
+    def counts_for(self, n: int, tick: Tick) -> np.ndarray:
+        return np.array([n % 512, n // 512, *self.rng.integers(0, self.high, 3)])
+
+
+def index_of(reading_force: np.ndarray) -> int:
+    c = force_to_counts(reading_force)
+    return int(c[0] + 512 * c[1])
+
+
+@pytest.fixture
+def numbered(elf: Path) -> Iterator[tuple[Chip, Numbered]]:
+    pins = Numbered(high=800)  # below the reflex
+    with Chip(pins, elf, speed=0) as chip:
+        yield chip, pins
+
+
+def test_handshake_and_telemetry_counts_equal_the_adc_inputs_bit_for_bit(elf: Path) -> None:
+    pins = Numbered()
+    chip = Chip(pins, elf, speed=0)
+    with chip, SerialHand(chip.port) as hand:
+        assert (hand.info.protocol, hand.info.firmware[0]) == (1, p.FIRMWARE_MAJOR)
+        readings = [hand.reset()] + [hand.step(np.full(5, 20.0)) for _ in range(40)]
+    for r in readings:
+        n = index_of(r.force_n)
+        assert_array_equal(r.force_n, counts_to_force(pins.sampled[n]))  # bit for bit
+        assert r.faults & ~Fault.FORCE_LIMIT == Fault.NONE  # A2..A4 go past the reflex
+    seen = np.array([pins.sampled[index_of(r.force_n)][2:] for r in readings])
+    assert seen.min() < 30 and seen.max() > 990  # the whole range went through
+    assert [r.sequence for r in readings] == list(range(41))
+    assert [e[2] for e in chip.events if e[0] == "reset"] == ["power", "host"]  # DTR on open
+
+
+def test_tick_order_adc_first_then_the_command_then_its_pulses(elf: Path) -> None:
+    """A reading is sampled before its tick applies the command it answers."""
+    pins = Numbered(high=800)  # below the reflex, so every command acts
+    chip = Chip(pins, elf, speed=0)
+    commands = [np.full(5, 10.0 * k) + np.arange(5) for k in range(1, 9)]
+    with chip, SerialHand(chip.port) as hand:
+        before = chip.ticks
+        first = hand.reset()
+        readings = [hand.step(u) for u in commands]
+        last = index_of(readings[-1].force_n)
+        assert chip.wait(lambda: len(pins.ticks) > last + 1, 5.0)
+    n0 = index_of(first.force_n)
+    # RESET: an immediate tick, SETTLE_TICKS - 1 more holding the hand open, then tick 0.
+    assert n0 - before in (SETTLE_TICKS, SETTLE_TICKS + 1)
+    settle_us = pins.ticks[n0].time_us - pins.ticks[n0 - SETTLE_TICKS].time_us
+    assert_allclose(settle_us, SETTLE_TICKS * PERIOD_US, atol=50)
+    assert first.time_s == 0 and first.sequence == 0
+    ticks = [index_of(r.force_n) for r in readings]
+    assert ticks == list(range(n0 + 1, n0 + 1 + len(commands)))  # one tick per command
+    for k, (u, n) in enumerate(zip(commands, ticks, strict=True)):
+        want = CAL.intended_us(np.round(u * 100))
+        previous = CAL.intended_us(np.round(commands[k - 1] * 100)) if k else CAL.min_us
+        # At its own tick the pins still carry the previous command ...
+        assert_allclose(pins.ticks[n].width_us, previous, atol=2.0)
+        # ... and by the next tick's reading they carry this one (from the next 20 ms frame).
+        assert_allclose(pins.ticks[n + 1].width_us, want, atol=2.0)
+        assert_allclose(readings[k].servo_deg, u)
+
+
+def test_every_servo_pulse_is_within_2_us_of_pins_h(elf: Path) -> None:
+    pins = Pins()
+    rng = np.random.default_rng(3)
+    targets = [np.zeros(5), np.full(5, 180.0), rng.uniform(0, 180, 5), rng.uniform(0, 180, 5)]
+    errors = []
+    with Chip(pins, elf, speed=0) as chip, SerialHand(chip.port) as hand:
+        hand.limits = hand.limits.__class__(max_slew_deg_per_s=1e6)
+        hand.reset()
+        for u in targets:
+            for _ in range(3):  # the first tick after a change mixes old and new pulses
+                reading = hand.step(u)
+            n = len(pins.ticks)
+            hand.step(u)
+            hand.step(u)
+            want = CAL.intended_us(np.round(reading.servo_deg * 100))
+            for t in pins.ticks[n:]:
+                errors += [t.shortest_us - want, t.longest_us - want]
+                assert t.pulses >= 10
+    err = np.array(errors)
+    print(f"pulse width error {err.min():+.3f} .. {err.max():+.3f} us")
+    assert np.all(np.abs(err) <= 2.0)
+
+
+def test_command_watchdog_opens_the_hand_and_latches(numbered) -> None:
+    chip, pins = numbered
+    with SerialHand(chip.port, watchdog_periods=3) as hand:
+        hand.reset()
+        closed = hand.step(np.full(5, 30.0))
+        n = index_of(closed.force_n)
+        assert chip.wait(lambda: len(pins.ticks) > n + 6, 5.0)
+        want_closed = CAL.intended_us(np.full(5, 3000))
+        assert_allclose(pins.ticks[n + 1].width_us, want_closed, atol=2.0)
+        # Three periods without a command: the hand is open by the next tick's pulses.
+        assert_allclose(pins.ticks[n + 5].width_us, CAL.min_us, atol=2.0)
+        late = hand.step(np.full(5, 30.0))
+        assert Fault.WATCHDOG in late.faults
+        assert_allclose(late.servo_deg, 0.0)  # latched: the command did not move the hand
+        assert not Fault.WATCHDOG & hand.reset().faults  # RESET clears the latch
+
+
+def test_the_avr_watchdog_resets_a_hung_chip_which_boots_open(numbered) -> None:
+    chip, pins = numbered
+    with SerialHand(chip.port, watchdog_periods=50) as hand:
+        hand.reset()
+        for _ in range(3):
+            hand.step(np.full(5, 30.0))
+        chip.hang()
+        assert chip.wait(lambda: chip.events[-1][0] == "reset", 5.0), chip.events
+        # The rebooted board says so (FAULT RESTARTED): the trial is spoiled, the hand open
+        # (a command sent while it boots may be lost, as on a real board).
+        late = hand.step(np.full(5, 30.0))
+        assert Fault.WATCHDOG in late.faults
+        assert_allclose(hand.step(np.full(5, 30.0)).servo_deg, 0.0)
+        n = len(pins.ticks)
+        assert chip.wait(lambda: len(pins.ticks) > n + 2, 5.0)
+        assert_allclose(pins.ticks[-1].width_us, CAL.min_us, atol=2.0)
+        # The next trial configures the board again before arming it.
+        again = hand.reset()
+        assert (again.sequence, again.faults) == (0, Fault.NONE)
+        hand.step(np.full(5, 30.0))
+        assert chip.wait(lambda: len(pins.ticks) > n + 60, 10.0)  # 50 periods: no trip
+        assert Fault.WATCHDOG not in hand.step(np.full(5, 30.0)).faults
+    (_, hung_us, _), (kind, reset_us, cause) = [e for e in chip.events if e[0] != "host"][-2:]
+    assert (kind, cause) == ("reset", "watchdog")
+    assert 240_000 < reset_us - hung_us <= 256_100  # WDTO_250MS: 256 ms since the last WDR
+
+
+class RawHost:
+    """Frames straight onto the emulated UART, bypassing SerialHand's own checks."""
+
+    def __init__(self, port: str) -> None:
+        self.port = serial.serial_for_url(port, baudrate=115_200, timeout=0.02)
+        self.reader = p.FrameReader()
+        self.frames: list[p.Frame | p.ProtocolError] = []
+
+    def send(self, data: bytes) -> None:
+        self.port.write(data)
+
+    def read(self, seconds: float) -> list[p.Frame | p.ProtocolError]:
+        deadline = time.monotonic() + seconds
+        got = []
+        while time.monotonic() < deadline:
+            got += self.reader.feed(self.port.read(max(1, self.port.in_waiting)))
+        self.frames += got
+        return got
+
+    def until(self, type_: M, ack: int | None = None, seconds: float = 3.0) -> tuple:
+        """Fields of the next frame of this type (telemetry: acknowledging ``ack``)."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            for f in self.read(0.02):
+                if isinstance(f, p.Frame) and f.type == type_:
+                    fields = p.parse(f)
+                    if ack is None or fields[1] == ack:
+                        return fields
+        raise AssertionError(f"no {type_.name} within {seconds} s")
+
+
+def test_force_reflex_on_the_chip_lets_a_finger_open_but_not_close(elf: Path) -> None:
+    pins = Pins()
+    with Chip(pins, elf, speed=0) as chip:
+        host = RawHost(chip.port)
+        host.send(p.message(M.HELLO, 0))
+        host.until(M.INFO)
+        host.send(p.message(M.RESET, 1, 0, 0))
+        host.until(M.TELEMETRY, ack=1)
+        host.send(p.message(M.COMMAND, 2, *[50.0] * 5))
+        host.until(M.TELEMETRY, ack=2)
+        pins.counts[:] = [839, 840, 900, 0, 1023]
+        host.read(0.15)  # the counts are read at the next tick
+        host.send(p.message(M.COMMAND, 3, 60.0, 60.0, 40.0, 60.0, 60.0))
+        t = host.until(M.TELEMETRY, ack=3)
+        n = len(pins.ticks)
+        assert chip.wait(lambda: len(pins.ticks) > n + 1, 5.0)
+    tick, ack, faults, mask, *counts = t[:9]
+    assert (ack, faults, mask) == (3, Fault.FORCE_LIMIT, 0b10110)
+    assert_array_equal(counts, [839, 840, 900, 0, 1023])
+    assert_allclose(t[9:], [60.0, 50.0, 40.0, 60.0, 50.0])
+    want = CAL.intended_us(np.array([6000, 5000, 4000, 6000, 5000]))
+    assert_allclose(pins.ticks[-1].width_us, want, atol=2.0)
+
+
+def test_damaged_frames_never_hang_the_board_nor_act(elf: Path) -> None:
+    """A fuzz of damaged, truncated, overlong and random frames among valid commands."""
+    pins = Pins()
+    rng = np.random.default_rng(11)
+    valid: dict[int, list[float]] = {}
+    with Chip(pins, elf, speed=0) as chip:
+        host = RawHost(chip.port)
+        host.send(p.message(M.HELLO, 0))
+        host.until(M.INFO)
+        host.send(p.message(M.CONFIGURE, 1, 56_800, 50, 840, 0, 18000, 0))
+        host.until(M.CONFIG)
+        host.send(p.message(M.RESET, 2, 0, 0))
+        host.until(M.TELEMETRY, ack=2)
+        start = len(host.frames) - 1  # tick 0 of the trial
+        seq = 3
+        for _ in range(150):
+            u = [round(float(v), 2) for v in rng.uniform(0, 180, 5)]
+            frame = bytearray(p.message(M.COMMAND, seq, *u))
+            kind = rng.integers(0, 5)
+            if kind == 0:
+                valid[seq] = u
+            elif kind == 1:  # one byte flipped (the delimiter kept)
+                frame[int(rng.integers(0, len(frame) - 1))] ^= int(rng.integers(1, 256))
+            elif kind == 2:  # truncated
+                frame = frame[: int(rng.integers(1, len(frame) - 1))] + b"\x00"
+            elif kind == 3:  # random bytes, some long enough to overflow the receiver
+                frame = bytearray(rng.integers(1, 256, int(rng.integers(1, 120)), dtype=np.uint8))
+                frame += b"\x00"
+            else:  # a host message the board must refuse: wrong version, then stale seq
+                frame = bytearray(p.encode_frame(p.Frame(type=M.COMMAND, seq=seq, version=9,
+                                                         body=bytes(40))))  # fmt: skip
+            host.send(bytes(frame))
+            host.read(0.005)
+            seq += 1
+        host.read(0.3)
+        host.send(p.message(M.COMMAND, seq, *[33.0] * 5))
+        valid[seq] = [33.0] * 5
+        host.read(0.3)
+        events = list(chip.events)
+    assert all(e[0] != "reset" or e[2] != "watchdog" for e in events), events  # never hung
+    assert all(isinstance(f, p.Frame) for f in host.frames)  # the board sends valid frames only
+    frames = [f for f in host.frames[start:] if isinstance(f, p.Frame)]
+    telemetry = [p.parse(f) for f in frames if f.type == M.TELEMETRY]
+    faults = [p.parse(f) for f in frames if f.type == M.FAULT]
+    assert {t[1] for t in telemetry} <= set(valid) | {2}  # only valid commands acknowledged
+    for t in telemetry:
+        if t[1] in valid:
+            assert_allclose(t[9:], valid[t[1]])
+    assert telemetry[-1][1] == seq and telemetry[-1][0] == len(telemetry) - 1  # no tick lost
+    codes = {f[0] for f in faults}
+    assert p.FaultCode.BAD_FRAME in codes and p.FaultCode.BAD_MESSAGE in codes
+    assert max(f[1] for f in faults if f[0] == p.FaultCode.BAD_FRAME) >= 40
+
+
+def test_cli_emulate_firmware_serves_a_model_hand_until_sigterm(elf: Path) -> None:
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "graspilc", "emulate", "--firmware", str(elf), "--backend",
+           "lti", "--speed", "0", "--json"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        info = json.loads(proc.stdout.readline())
+        assert info["board"] == "firmware" and info["backend"] == "lti"
+        with SerialHand(info["port"]) as hand:
+            assert hand.reset().force_n.max() == 0.0
+            forces = [hand.step(np.full(5, 60.0)).force_n for _ in range(15)]
+        assert forces[0].max() == 0.0  # the first reading is still of the open period
+        assert np.all(np.array(forces[-5:]) > 1.0)  # the model pushes back through the ADC
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
