@@ -17,9 +17,10 @@ stored as the reason its runs stopped) and the campaign goes on with the others.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import control
 import numpy as np
@@ -27,10 +28,17 @@ import numpy.typing as npt
 
 from graspilc import ilc, loop, sysid, youla
 from graspilc.config import CampaignConfig
-from graspilc.errors import ConfigError, DesignError, HandError, IdentificationError
+from graspilc.errors import (
+    ConfigError,
+    DesignError,
+    GraspilcError,
+    HandError,
+    IdentificationError,
+)
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Hand
 from graspilc.lti import make_tf, parts
-from graspilc.store import DesignRecord, Iteration, ModelRecord, Store
+from graspilc.parallel import Pool
+from graspilc.store import DesignRecord, Iteration, ModelRecord, RunState, Store
 
 Array = npt.NDArray[np.float64]
 IDENT_SAMPLES = 150
@@ -51,6 +59,8 @@ PAPER_PLANT = ([0.7902, 0.6208], [1.0, -0.9748, 0.3442])
 
 Progress = Callable[[str, int, int, int, int], None]
 """Told after every grasp: object, run, iteration, grasps done, grasps in all."""
+HandFactory = Callable[[CampaignConfig, str], Hand]
+"""Makes the hand a campaign drives for one object: ``(config, object name) -> Hand``."""
 
 
 def trial_seed(seed: int, *keys: int) -> int:
@@ -233,18 +243,128 @@ def _design(
         return f"{obj}, {finger}: {model} (simulation fit {fit:.0f} %) gives no design: {exc}"
 
 
-def _plan(
-    store: Store, cid: int, config: CampaignConfig, hand: Hand, obj: str
-) -> tuple[list[FingerPlan], dict[str, str]]:
+@dataclass(frozen=True)
+class ObjectPlan:
+    """What the learning runs of one object need: each finger's plan and reference."""
+
+    name: str
+    key: int
+    """Seed key of the object (:func:`object_key`)."""
+    plans: list[FingerPlan]
+    """The fingers that learn on this object (none: every finger was refused)."""
+    reference: Array  # (fingers, N)
+    refused: dict[str, str]
+    """By finger, why it cannot learn on this object."""
+
+
+class _Tally:
+    """Grasps done (or skipped on a resume) out of the campaign's total, for the display."""
+
+    def __init__(self, callback: Progress | None, total: int):
+        self.callback, self.total, self.done = callback, total, 0
+
+    def skip(self, n: int) -> None:
+        self.done += n
+
+    def grasp(self, obj: str, run: int, iteration: int) -> None:
+        self.done += 1
+        if self.callback is not None:
+            self.callback(obj, run, iteration, self.done, self.total)
+
+
+class Sink(Protocol):
+    """Where a campaign's tasks put what they did, in the order they did it."""
+
+    def save_models(
+        self, obj: str, models: dict[str, ModelRecord], refused: dict[str, str], runs: int
+    ) -> None: ...
+
+    def save_design(self, obj: str, finger: str, design: DesignRecord) -> None: ...
+
+    def grasp(self, records: list[Iteration], guards: list[dict[str, Any]]) -> None: ...
+
+    def skip(self, n: int) -> None: ...
+
+    def stop(self, obj: str, run: int, reasons: dict[str, str]) -> None: ...
+
+
+class StoreSink:
+    """Writes into the store and counts grasps for the progress display."""
+
+    def __init__(self, store: Store, cid: int, tally: _Tally, label: str = "") -> None:
+        self.store, self.cid, self.tally, self.label, self.done = store, cid, tally, label, 0
+
+    def save_models(
+        self, obj: str, models: dict[str, ModelRecord], refused: dict[str, str], runs: int
+    ) -> None:
+        self.store.save_models(self.cid, obj, models, refused, runs)
+
+    def save_design(self, obj: str, finger: str, design: DesignRecord) -> None:
+        self.store.save_design(self.cid, obj, finger, design)
+
+    def grasp(self, records: list[Iteration], guards: list[dict[str, Any]]) -> None:
+        self.store.save_iterations(self.cid, records, guards)
+        self.done += 1
+        first = records[0]
+        self.tally.grasp(self.label + first.object, first.run, first.iteration)
+
+    def skip(self, n: int) -> None:
+        self.done += n
+        self.tally.skip(n)
+
+    def stop(self, obj: str, run: int, reasons: dict[str, str]) -> None:
+        for finger, why in reasons.items():
+            self.store.stop_run(self.cid, obj, finger, run, why)
+
+
+class Recorder:
+    """Keeps a task's writes, to be replayed into a StoreSink by the store's process."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, tuple[Any, ...]]] = []
+
+    def save_models(
+        self, obj: str, models: dict[str, ModelRecord], refused: dict[str, str], runs: int
+    ) -> None:
+        self.events.append(("save_models", (obj, models, refused, runs)))
+
+    def save_design(self, obj: str, finger: str, design: DesignRecord) -> None:
+        self.events.append(("save_design", (obj, finger, design)))
+
+    def grasp(self, records: list[Iteration], guards: list[dict[str, Any]]) -> None:
+        self.events.append(("grasp", (records, guards)))
+
+    def skip(self, n: int) -> None:
+        self.events.append(("skip", (n,)))
+
+    def stop(self, obj: str, run: int, reasons: dict[str, str]) -> None:
+        self.events.append(("stop", (obj, run, reasons)))
+
+    def replay(self, sink: Sink) -> None:
+        """Make the same calls on ``sink``, in the same order."""
+        for name, args in self.events:
+            getattr(sink, name)(*args)
+
+
+def plan_object(
+    hand: Hand,
+    config: CampaignConfig,
+    obj: str,
+    stored: Mapping[str, ModelRecord | None],
+    designed: Mapping[str, bool],
+    reasons: Mapping[str, str],
+    sink: Sink,
+) -> ObjectPlan:
     """Identify and design each finger, or reuse what this campaign already stored.
 
-    Returns the plans of the fingers that can learn on this object and, by finger, why
-    the others are refused (no model, a poor fit, no design). Refusals are stored with
-    the models, in one transaction, as the stop reason of each of the finger's runs; a
-    resume refuses the same fingers.
+    ``stored`` has each configured finger's stored model (None if not identified yet),
+    ``designed`` whether its design is stored, ``reasons`` its runs' stored stop reason;
+    what is new goes to ``sink``. Fingers that cannot learn on the object (no model, a
+    poor fit, no design) are refused: the refusals go with the models, in one
+    transaction, as the stop reason of each of the finger's runs, and a resume refuses
+    the same fingers.
     """
     T = youla.target_from_poles(config.poles, hand.period_s, config.delay)
-    stored = {f: store.model(cid, obj, f) for f in config.fingers}
     fresh = all(m is None for m in stored.values())
     refused: dict[str, str] = {}
     if fresh:
@@ -259,10 +379,9 @@ def _plan(
                 models[f] = m
     else:
         models = {f: m for f, m in stored.items() if m is not None}
-        reasons = {(r.object, r.finger): r.stop_reason or "" for r in store.runs(cid)}
         for f in config.fingers:
             if f not in models:
-                refused[f] = reasons.get((obj, f), "").removeprefix(REFUSED)
+                refused[f] = reasons.get(f, "").removeprefix(REFUSED)
     designs = {}
     for f, m in models.items():
         d = _design(obj, f, m, T)
@@ -272,12 +391,11 @@ def _plan(
             designs[f] = d
     if fresh:
         why = {f: REFUSED + refused[f] for f in config.fingers if f in refused}
-        store.save_models(cid, obj, models, why, config.runs)
+        sink.save_models(obj, models, why, config.runs)
     plans = []
     for f, d in designs.items():
-        if store.design(cid, obj, f) is None:
-            store.save_design(
-                cid,
+        if not designed[f]:
+            sink.save_design(
                 obj,
                 f,
                 DesignRecord(
@@ -292,7 +410,117 @@ def _plan(
         contact = models[f].contact_deg
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
         plans.append(FingerPlan(f, FINGERS.index(f), d, make_law(config, d.L, d.T), pregrasp))
-    return plans, refused
+    r = np.array(
+        [
+            loop.force_reference(
+                reference_n(config, obj, p.name),
+                config.samples,
+                hand.period_s,
+                config.rise_s,
+                config.contact_threshold_n,
+            )
+            for p in plans
+        ]
+    )
+    return ObjectPlan(obj, object_key(obj), plans, r, refused)
+
+
+def learn(
+    hand: Hand,
+    config: CampaignConfig,
+    plan: ObjectPlan,
+    run: int,
+    states: Sequence[RunState | None],
+    sink: Sink,
+) -> None:
+    """One learning run of K+1 grasps from zero feedforward, continued where it stopped.
+
+    ``states`` holds each finger's stored run state (all None for a new run); every grasp,
+    skip and stop goes to ``sink``.
+    """
+    plans, k_last = plan.plans, config.iterations
+    uf = np.zeros((len(plans), config.samples))
+    growth = float("inf") if config.divergence_growth is None else config.divergence_growth
+    guards = [ilc.DivergenceGuard(growth=growth) for _ in plans]
+    norms: list[list[float]] = [[] for _ in plans]
+    start_at = failed_in_a_row = 0
+
+    def stop(why: list[str]) -> None:
+        sink.stop(plan.name, run, {p.name: w for p, w in zip(plans, why, strict=True)})
+
+    if states[0] is not None:  # a resume: every finger of a grasp is stored together
+        if any(s is not None and s.stop_reason for s in states):
+            sink.skip(k_last + 1)
+            return
+        for i, s in enumerate(states):
+            assert s is not None
+            guard_state = dict(s.guard)
+            norms[i] = list(guard_state.pop("norms", []))
+            guards[i] = ilc.DivergenceGuard.from_dict(guard_state)
+            if s.feedforward is not None and s.error is not None:
+                uf[i] = next_feedforward(plans[i].law, guards[i], s.feedforward, s.error)
+        start_at = states[0].last_iteration + 1
+        memory = states[0].memory_iteration
+        failed_in_a_row = start_at - (memory + 1 if memory is not None else 0)
+        sink.skip(start_at)
+        # A kill between the last grasp's transaction and its stop record: decide again.
+        why = _should_stop(config, guards, norms, failed_in_a_row)
+        if why and start_at <= k_last:
+            stop(why)
+            sink.skip(k_last + 1 - start_at)
+            return
+    postures = np.array([p.pregrasp_deg for p in plans])
+    pregrasp = None if np.any(np.isnan(postures)) else postures
+    for j in range(start_at, k_last + 1):
+        log = loop.run_trial(
+            hand,
+            [p.index for p in plans],
+            [p.design.C for p in plans],
+            plan.reference,
+            uf,
+            config.contact_threshold_n,
+            seed=trial_seed(config.seed, plan.key, run, j),
+            approach_speed_deg_per_s=config.approach_speed_deg_per_s,
+            pregrasp_deg=pregrasp,
+        )
+        status, note = (
+            ("ok", "") if log.ok else ("failed", "faults: " + ", ".join(log.faults.names))
+        )
+        records, guard_states = [], []
+        for i, p in enumerate(plans):
+            if log.ok:
+                norm = float(np.linalg.norm(log.error_n[i]))
+                guards[i].observe(norm, uf[i])
+                norms[i].append(norm)
+            records.append(
+                Iteration(
+                    plan.name,
+                    p.name,
+                    run,
+                    j,
+                    _relative_time(log.time_s),
+                    log.reference_n[i],
+                    log.force_n[i],
+                    log.servo_deg[i],
+                    log.feedforward[i],
+                    log.error_n[i],
+                    status=status,
+                    note=note,
+                )
+            )
+            guard_states.append(guards[i].to_dict() | {"norms": norms[i]})
+        sink.grasp(records, guard_states)
+        if log.ok:
+            failed_in_a_row = 0
+            for i, p in enumerate(plans):
+                uf[i] = next_feedforward(p.law, guards[i], uf[i], log.error_n[i])
+        else:  # never learn from a damaged grasp: the next one reuses uf
+            failed_in_a_row += 1
+        why = _should_stop(config, guards, norms, failed_in_a_row)
+        if why and j < k_last:
+            stop(why)
+            sink.skip(k_last - j)
+            return
 
 
 def _relative_time(time_s: Array) -> Array:
@@ -312,176 +540,6 @@ def _stop_reason(norms: list[float], tol: float | None) -> str | None:
     if 0.0 <= gain < tol:  # a rise is not convergence: the divergence guard judges it
         return f"converged: error norm improved {100 * gain:.2f} % < {100 * tol:.2f} %"
     return None
-
-
-class _Tally:
-    """Grasps done (or skipped on a resume) out of the campaign's total, for the display."""
-
-    def __init__(self, callback: Progress | None, total: int):
-        self.callback, self.total, self.done = callback, total, 0
-
-    def skip(self, n: int) -> None:
-        self.done += n
-
-    def grasp(self, obj: str, run: int, iteration: int) -> None:
-        self.done += 1
-        if self.callback is not None:
-            self.callback(obj, run, iteration, self.done, self.total)
-
-
-@dataclass
-class _Object:
-    """One object's learning runs: where they are stored and what they drive."""
-
-    store: Store
-    cid: int
-    config: CampaignConfig
-    hand: Hand
-    name: str
-    key: int
-    """Seed key of the object (:func:`object_key`)."""
-    plans: list[FingerPlan]
-    reference: Array  # (fingers, N)
-    tally: _Tally
-
-    def stop(self, run: int, reasons: Sequence[str | None]) -> None:
-        for p, why in zip(self.plans, reasons, strict=True):
-            self.store.stop_run(self.cid, self.name, p.name, run, str(why))
-
-
-def execute(
-    store: Store,
-    cid: int,
-    config: CampaignConfig,
-    progress: Progress | None = None,
-    hand_factory: Callable[[CampaignConfig, str], Hand] = make_hand,
-) -> None:
-    """Run (or continue) campaign ``cid``: skip every stored grasp, do the rest.
-
-    The status becomes ``finished`` at the end, ``interrupted`` on Ctrl+C or a lost
-    hand (resume it later), ``failed`` on any other error. The hand is released in
-    every case.
-    """
-    tally = _Tally(progress, len(config.objects) * config.runs * (config.iterations + 1))
-    store.set_status(cid, "running")
-    try:
-        refusals: dict[str, dict[str, str]] = {}
-        for obj in config.objects:
-            with hand_factory(config, obj) as hand:
-                plans, refusals[obj] = _plan(store, cid, config, hand, obj)
-                if not plans:  # every finger refused: nothing to learn on this object
-                    tally.skip(config.runs * (config.iterations + 1))
-                    continue
-                r = np.array(
-                    [
-                        loop.force_reference(
-                            reference_n(config, obj, p.name),
-                            config.samples,
-                            hand.period_s,
-                            config.rise_s,
-                            config.contact_threshold_n,
-                        )
-                        for p in plans
-                    ]
-                )
-                ctx = _Object(store, cid, config, hand, obj, object_key(obj), plans, r, tally)
-                for run in range(config.runs):
-                    _learning_run(ctx, run)
-        if all(len(r) == len(config.fingers) for r in refusals.values()):
-            reasons = [why for r in refusals.values() for why in r.values()]
-            raise DesignError("no finger could learn on any object:\n  " + "\n  ".join(reasons))
-        store.set_status(cid, "finished")
-    except (KeyboardInterrupt, HandError):
-        store.set_status(cid, "interrupted")
-        raise
-    except BaseException:
-        store.set_status(cid, "failed")
-        raise
-
-
-def _learning_run(ctx: _Object, run: int) -> None:
-    """One learning run of K+1 grasps from zero feedforward, continued where it stopped."""
-    config, plans, k_last = ctx.config, ctx.plans, ctx.config.iterations
-    uf = np.zeros((len(plans), config.samples))
-    growth = float("inf") if config.divergence_growth is None else config.divergence_growth
-    guards = [ilc.DivergenceGuard(growth=growth) for _ in plans]
-    norms: list[list[float]] = [[] for _ in plans]
-    start_at = failed_in_a_row = 0
-    states = [ctx.store.run_state(ctx.cid, ctx.name, p.name, run) for p in plans]
-    if states[0] is not None:  # a resume: every finger of a grasp is stored together
-        if any(s is not None and s.stop_reason for s in states):
-            ctx.tally.skip(k_last + 1)
-            return
-        for i, s in enumerate(states):
-            assert s is not None
-            guard_state = dict(s.guard)
-            norms[i] = list(guard_state.pop("norms", []))
-            guards[i] = ilc.DivergenceGuard.from_dict(guard_state)
-            if s.feedforward is not None and s.error is not None:
-                uf[i] = next_feedforward(plans[i].law, guards[i], s.feedforward, s.error)
-        start_at = states[0].last_iteration + 1
-        memory = states[0].memory_iteration
-        failed_in_a_row = start_at - (memory + 1 if memory is not None else 0)
-        ctx.tally.skip(start_at)
-        # A kill between the last grasp's transaction and its stop record: decide again.
-        why = _should_stop(config, guards, norms, failed_in_a_row)
-        if why and start_at <= k_last:
-            ctx.stop(run, why)
-            ctx.tally.skip(k_last + 1 - start_at)
-            return
-    postures = np.array([p.pregrasp_deg for p in plans])
-    pregrasp = None if np.any(np.isnan(postures)) else postures
-    for j in range(start_at, k_last + 1):
-        log = loop.run_trial(
-            ctx.hand,
-            [p.index for p in plans],
-            [p.design.C for p in plans],
-            ctx.reference,
-            uf,
-            config.contact_threshold_n,
-            seed=trial_seed(config.seed, ctx.key, run, j),
-            approach_speed_deg_per_s=config.approach_speed_deg_per_s,
-            pregrasp_deg=pregrasp,
-        )
-        status, note = (
-            ("ok", "") if log.ok else ("failed", "faults: " + ", ".join(log.faults.names))
-        )
-        records, guard_states = [], []
-        for i, p in enumerate(plans):
-            if log.ok:
-                norm = float(np.linalg.norm(log.error_n[i]))
-                guards[i].observe(norm, uf[i])
-                norms[i].append(norm)
-            records.append(
-                Iteration(
-                    ctx.name,
-                    p.name,
-                    run,
-                    j,
-                    _relative_time(log.time_s),
-                    log.reference_n[i],
-                    log.force_n[i],
-                    log.servo_deg[i],
-                    log.feedforward[i],
-                    log.error_n[i],
-                    status=status,
-                    note=note,
-                )
-            )
-            guard_states.append(guards[i].to_dict() | {"norms": norms[i]})
-        ctx.store.save_iterations(ctx.cid, records, guard_states)
-        ctx.tally.grasp(ctx.name, run, j)
-        if log.ok:
-            failed_in_a_row = 0
-            for i, p in enumerate(plans):
-                uf[i] = next_feedforward(p.law, guards[i], uf[i], log.error_n[i])
-        else:  # never learn from a damaged grasp: the next one reuses uf
-            failed_in_a_row += 1
-        why = _should_stop(config, guards, norms, failed_in_a_row)
-        if why and j < k_last:
-            ctx.stop(run, why)
-            ctx.tally.skip(k_last - j)
-            return
 
 
 def _should_stop(
@@ -510,11 +568,356 @@ def _should_stop(
     return [str(r) for r in reasons] if all(reasons) and all(norms) else None
 
 
+# --- running campaigns: in this process, or as tasks on a pool --------------------------
+
+
+@dataclass(frozen=True)
+class Job:
+    """A stored campaign to run (or continue); ``label`` prefixes its progress lines."""
+
+    cid: int
+    config: CampaignConfig
+    label: str = ""
+
+    @property
+    def grasps(self) -> int:
+        """Grasps of the whole campaign (done, skipped or to do)."""
+        c = self.config
+        return len(c.objects) * c.runs * (c.iterations + 1)
+
+
+@dataclass
+class TaskResult:
+    """What a task on a pool did: its writes, its value, and the error that ended it."""
+
+    events: Recorder
+    plan: ObjectPlan | None = None
+    error: Exception | None = None
+
+
+def plan_task(
+    config: CampaignConfig, obj: str, stored: _Stored, hand_factory: HandFactory
+) -> TaskResult:
+    """:func:`plan_object` on a hand of its own, its writes recorded (a pool's task)."""
+    events = Recorder()
+    try:
+        with hand_factory(config, obj) as hand:
+            return TaskResult(events, plan_object(hand, config, obj, *stored, events))
+    except Exception as exc:  # replayed and raised in order by the store's process
+        return TaskResult(events, None, exc)
+
+
+def run_task(
+    config: CampaignConfig,
+    plan: ObjectPlan,
+    run: int,
+    states: Sequence[RunState | None],
+    hand_factory: HandFactory,
+) -> TaskResult:
+    """:func:`learn` on a hand of its own, its writes recorded (a pool's task)."""
+    events = Recorder()
+    try:
+        with hand_factory(config, plan.name) as hand:
+            learn(hand, config, plan, run, states, events)
+        return TaskResult(events)
+    except Exception as exc:
+        return TaskResult(events, None, exc)
+
+
+_Stored = tuple[dict[str, ModelRecord | None], dict[str, bool], dict[str, str]]
+
+
+def _stored(store: Store, job: Job, obj: str) -> _Stored:
+    """What :func:`plan_object` reads from the store: models, designs, runs' stop reasons."""
+    fingers = job.config.fingers
+    return (
+        {f: store.model(job.cid, obj, f) for f in fingers},
+        {f: store.design(job.cid, obj, f) is not None for f in fingers},
+        {r.finger: r.stop_reason or "" for r in store.runs(job.cid) if r.object == obj},
+    )
+
+
+def _nothing_learns(plans: Sequence[ObjectPlan]) -> DesignError | None:
+    """The error of a campaign where every finger was refused on every object, or None."""
+    if any(p.plans for p in plans):
+        return None
+    reasons = [why for p in plans for why in p.refused.values()]
+    return DesignError("no finger could learn on any object:\n  " + "\n  ".join(reasons))
+
+
+def _states(store: Store, job: Job, plan: ObjectPlan, run: int) -> list[RunState | None]:
+    return [store.run_state(job.cid, plan.name, p.name, run) for p in plan.plans]
+
+
+def _ended(store: Store, job: Job, exc: BaseException) -> str:
+    """Record how a campaign ended on ``exc``; returns the message."""
+    lost = isinstance(exc, KeyboardInterrupt | HandError)
+    store.set_status(job.cid, "interrupted" if lost else "failed")
+    return str(exc) or type(exc).__name__
+
+
+def execute_jobs(
+    store: Store,
+    jobs: Sequence[Job],
+    progress: Progress | None = None,
+    hand_factory: HandFactory = make_hand,
+    pool: Pool | None = None,
+    keep_going: bool = False,
+) -> dict[int, str]:
+    """Run (or continue) stored campaigns, in this process or on a pool.
+
+    Every stored grasp is skipped. On a pool, each object's identification and each
+    learning run is a task, and this process writes what they did in the order a serial
+    campaign writes, so the store ends identical (a kill loses at most the runs in
+    flight; a resume redoes them with the same numbers).
+
+    Parameters
+    ----------
+    store : Store
+        Where the campaigns are stored (only this process writes to it).
+    jobs : sequence of Job
+        Campaigns, run in this order.
+    progress : callable, optional
+        Told after every stored grasp: label and object, run, iteration, done, total.
+    hand_factory : callable
+        ``(config, object) -> Hand``; on a pool it must be picklable (a module function).
+    pool : Pool, optional
+        Worker processes or a cluster (:func:`graspilc.parallel.open_pool`); None: here.
+    keep_going : bool
+        A campaign that fails (a graspilc error) is recorded and the next one runs; its
+        message is returned. Otherwise the error is raised (after what came before it
+        in serial order is stored).
+
+    Returns
+    -------
+    dict
+        Campaign id -> message of the error that ended it, for the failed ones.
+    """
+    if pool is not None and any(j.config.backend == "serial" for j in jobs):
+        raise ConfigError(
+            f"the serial backend drives one real hand over one port: its grasps cannot run "
+            f"on {pool.where}; give --workers 1"
+        )
+    tally = _Tally(progress, sum(j.grasps for j in jobs))
+    if pool is None:
+        return _execute_here(store, jobs, tally, hand_factory, keep_going)
+    return _Scheduler(store, jobs, tally, hand_factory, pool, keep_going).run()
+
+
+def _execute_here(
+    store: Store, jobs: Sequence[Job], tally: _Tally, hand_factory: HandFactory, keep_going: bool
+) -> dict[int, str]:
+    """The serial campaign: one hand per object, every grasp stored as it happens."""
+    failed: dict[int, str] = {}
+    for job in jobs:
+        sink = StoreSink(store, job.cid, tally, job.label)
+        store.set_status(job.cid, "running")
+        try:
+            plans = []
+            for obj in job.config.objects:
+                with hand_factory(job.config, obj) as hand:
+                    plan = plan_object(hand, job.config, obj, *_stored(store, job, obj), sink)
+                    plans.append(plan)
+                    if not plan.plans:  # every finger refused: nothing to learn on it
+                        sink.skip(job.config.runs * (job.config.iterations + 1))
+                        continue
+                    for run in range(job.config.runs):
+                        learn(hand, job.config, plan, run, _states(store, job, plan, run), sink)
+            error = _nothing_learns(plans)
+            if error is not None:
+                raise error
+            store.set_status(job.cid, "finished")
+        except BaseException as exc:
+            message = _ended(store, job, exc)
+            if not (keep_going and isinstance(exc, GraspilcError)):
+                raise
+            failed[job.cid] = message
+            tally.skip(job.grasps - sink.done)
+    return failed
+
+
+@dataclass(eq=False)
+class _Step:
+    """One task of a campaign on a pool: an object's plan (run None) or a learning run."""
+
+    job: Job
+    obj_index: int
+    run: int | None
+    future: Future[TaskResult] | None = None
+
+    @property
+    def obj(self) -> str:
+        return self.job.config.objects[self.obj_index]
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return self.job.cid, self.obj_index
+
+
+class _Scheduler:
+    """Submits the tasks of several campaigns and consumes them in serial order.
+
+    A plan needs nothing and is submitted early; a run is submitted once its object's plan
+    is known. Beyond the task at the head of the serial order, at most ``window`` tasks are
+    submitted and not yet consumed: that bounds what waits in memory for a slow head.
+    """
+
+    def __init__(
+        self,
+        store: Store,
+        jobs: Sequence[Job],
+        tally: _Tally,
+        hand_factory: HandFactory,
+        pool: Pool,
+        keep_going: bool,
+    ) -> None:
+        self.store, self.pool = store, pool
+        self.hand_factory, self.keep_going = hand_factory, keep_going
+        self.jobs = list(jobs)
+        self.steps = [
+            _Step(job, oi, run)
+            for job in jobs
+            for oi in range(len(job.config.objects))
+            for run in (None, *range(job.config.runs))
+        ]
+        self.waiting = list(self.steps)  # not submitted yet, in serial order
+        self.outstanding: set[Future[TaskResult]] = set()
+        self.plans: dict[tuple[int, int], ObjectPlan | None] = {}  # None: the plan failed
+        self.plan_futures: dict[tuple[int, int], Future[TaskResult]] = {}  # not known yet
+        self.sinks = {job.cid: StoreSink(store, job.cid, tally, job.label) for job in jobs}
+        self.failed: dict[int, str] = {}
+        self.window = 4 * pool.slots
+
+    def run(self) -> dict[int, str]:
+        """Run every job; returns the failed ones' messages (with ``keep_going``)."""
+        for job in self.jobs:
+            self.store.set_status(job.cid, "running")
+        try:
+            for i, step in enumerate(self.steps):
+                job = step.job
+                if job.cid in self.failed:
+                    continue
+                if step.run is None or self._learns(step):
+                    self._consume(step)
+                last = i + 1 == len(self.steps) or self.steps[i + 1].job is not job
+                if last and job.cid not in self.failed:
+                    error = _nothing_learns(
+                        [self._plan(job, k) for k in range(len(job.config.objects))]
+                    )
+                    if error is not None:
+                        self._failed(step, error)
+                    else:
+                        self.store.set_status(job.cid, "finished")
+        except BaseException as exc:
+            for f in self.outstanding:
+                f.cancel()
+            for job in self.jobs:
+                if self.store.campaign(job.cid).status == "running":
+                    _ended(self.store, job, exc)
+            raise
+        return self.failed
+
+    def _consume(self, step: _Step) -> None:
+        """Wait for the head step (submitting what becomes ready), then store what it did."""
+        self._submit()
+        assert step.future is not None  # the head's input is always known
+        while not step.future.done():
+            wait({step.future, *self.plan_futures.values()}, return_when=FIRST_COMPLETED)
+            self._submit()
+        result = step.future.result()  # a lost worker or a task that did not pickle raises
+        self.outstanding.discard(step.future)
+        step.future = None  # let the result go once it is stored
+        if step.run is None:
+            self.plans[step.key] = result.plan
+            self.plan_futures.pop(step.key, None)
+        sink = self.sinks[step.job.cid]
+        result.events.replay(sink)
+        if result.error is not None:
+            self._failed(step, result.error)
+        elif step.run is None and result.plan is not None and not result.plan.plans:
+            sink.skip(step.job.config.runs * (step.job.config.iterations + 1))
+
+    def _plan(self, job: Job, obj_index: int) -> ObjectPlan:
+        plan = self.plans[job.cid, obj_index]
+        assert plan is not None  # a failed plan fails its campaign before this is asked
+        return plan
+
+    def _learns(self, step: _Step) -> bool:
+        """Whether a run step has fingers to learn with (its plan is known by now)."""
+        return bool(self._plan(step.job, step.obj_index).plans)
+
+    def _failed(self, step: _Step, error: Exception) -> None:
+        """A campaign ended on ``error``: raise it, or record it and drop its tasks."""
+        job, sink = step.job, self.sinks[step.job.cid]
+        message = _ended(self.store, job, error)
+        if not (self.keep_going and isinstance(error, GraspilcError)):
+            raise error
+        self.failed[job.cid] = message
+        sink.tally.skip(job.grasps - sink.done)
+        for s in self.steps:
+            if s.job is job and s.future is not None:
+                s.future.cancel()
+                self.outstanding.discard(s.future)
+                s.future = None
+
+    def _submit(self) -> None:
+        """Submit, in serial order, the waiting steps whose input is known."""
+        for key, f in list(self.plan_futures.items()):  # plans done: their runs can go
+            if f.done():
+                self.plans[key] = f.result().plan
+                del self.plan_futures[key]
+        keep: list[_Step] = []
+        for i, step in enumerate(self.waiting):
+            if len(self.outstanding) >= self.window and i > 0:
+                keep += self.waiting[i:]
+                break
+            if step.job.cid in self.failed:
+                continue
+            if step.run is None:
+                step.future = self.plan_futures[step.key] = self._task(step)
+            elif step.key not in self.plans:
+                keep.append(step)  # its object's plan is not known yet
+                continue
+            elif self.plans[step.key] is None or not self._learns(step):
+                continue  # its object's plan failed or refused every finger: it never runs
+            else:
+                step.future = self._task(step)
+            self.outstanding.add(step.future)
+        self.waiting = keep
+
+    def _task(self, step: _Step) -> Future[TaskResult]:
+        job, submit = step.job, self.pool.executor.submit
+        if step.run is None:
+            stored = _stored(self.store, job, step.obj)
+            return submit(plan_task, job.config, step.obj, stored, self.hand_factory)
+        plan = self._plan(job, step.obj_index)
+        states = _states(self.store, job, plan, step.run)
+        return submit(run_task, job.config, plan, step.run, states, self.hand_factory)
+
+
+def execute(
+    store: Store,
+    cid: int,
+    config: CampaignConfig,
+    progress: Progress | None = None,
+    hand_factory: HandFactory = make_hand,
+    pool: Pool | None = None,
+) -> None:
+    """Run (or continue) campaign ``cid``: skip every stored grasp, do the rest.
+
+    The status becomes ``finished`` at the end, ``interrupted`` on Ctrl+C or a lost
+    hand (resume it later), ``failed`` on any other error. The hand is released in
+    every case. With ``pool``, the work runs there (:func:`execute_jobs`).
+    """
+    execute_jobs(store, [Job(cid, config)], progress, hand_factory, pool)
+
+
 def start(
     config: CampaignConfig,
     store: Store,
     progress: Progress | None = None,
-    hand_factory: Callable[[CampaignConfig, str], Hand] = make_hand,
+    hand_factory: HandFactory = make_hand,
+    pool: Pool | None = None,
 ) -> int:
     """Check the configuration, then create a campaign in the store, run it, return its id.
 
@@ -522,7 +925,7 @@ def start(
     """
     check(config)
     cid = store.create_campaign(config.model_dump(), seed=config.seed)
-    execute(store, cid, config, progress, hand_factory)
+    execute(store, cid, config, progress, hand_factory, pool)
     return cid
 
 
@@ -531,8 +934,9 @@ def resume(
     cid: int,
     progress: Progress | None = None,
     iterations: int | None = None,
-    hand_factory: Callable[[CampaignConfig, str], Hand] = make_hand,
+    hand_factory: HandFactory = make_hand,
     port: str | None = None,
+    pool: Pool | None = None,
 ) -> CampaignConfig:
     """Continue a stored campaign where it stopped; returns its configuration.
 
@@ -566,7 +970,7 @@ def resume(
     check(config)
     if changes:
         store.set_config(cid, config.model_dump())
-    execute(store, cid, config, progress, hand_factory)
+    execute(store, cid, config, progress, hand_factory, pool)
     return config
 
 

@@ -24,6 +24,7 @@ from pydantic import (
 
 from graspilc.errors import ConfigError
 from graspilc.hands.base import FINGERS
+from graspilc.hands.parameters import HandParameters
 
 Backend = Literal["mujoco", "lti", "serial"]
 LawName = Literal["paper", "p-type", "norm-optimal", "none"]
@@ -75,6 +76,9 @@ class CampaignConfig(BaseModel):
     seed: int = Field(0, ge=0, le=MAX_SEED)
     port: str | None = None
     baud: int = Field(115200, gt=0, le=4_000_000)
+    hand: HandParameters | None = Field(
+        None, description="the simulated hand's deviations from its nominal model"
+    )
 
     @field_validator("fingers")
     @classmethod
@@ -120,6 +124,15 @@ class CampaignConfig(BaseModel):
             raise ValueError(
                 f"ptype_gain is the p-type law's gain, found ptype_gain {self.ptype_gain} "
                 f"with law {self.law!r}: give law = 'p-type', or leave ptype_gain out"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _hand_is_simulated(self) -> CampaignConfig:
+        if self.hand is not None and self.hand.given() and self.backend != "mujoco":
+            raise ValueError(
+                f"hand parameters {sorted(self.hand.given())} vary the simulated MuJoCo "
+                f"hand, found backend {self.backend!r}; use backend 'mujoco' or drop them"
             )
         return self
 

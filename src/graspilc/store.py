@@ -40,8 +40,10 @@ from graspilc.errors import DataError, StoreError
 DEFAULT_STORE_PATH = Path("graspilc.sqlite")
 """Store used when none is given: ``graspilc.sqlite`` in the current folder."""
 
-SCHEMA_VERSION = 1
-"""Schema version this graspilc writes and reads (``PRAGMA user_version``)."""
+SCHEMA_VERSION = 2
+"""Schema version this graspilc writes and reads (``PRAGMA user_version``); version 2
+added the tolerance studies (:data:`_STUDY_SCHEMA`), and a version 1 store gets their
+tables when it is opened."""
 
 APPLICATION_ID = 0x47494C43
 """``PRAGMA application_id`` marking a SQLite file as a graspilc store ("GILC")."""
@@ -149,6 +151,26 @@ CREATE TABLE iterations (
     FOREIGN KEY (campaign_id, object, finger, run) REFERENCES runs
 );
 """
+
+_STUDY_SCHEMA = """
+CREATE TABLE IF NOT EXISTS studies (
+    id INTEGER PRIMARY KEY,
+    created TEXT NOT NULL,
+    name TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    version TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS study_samples (
+    study_id INTEGER NOT NULL REFERENCES studies(id),
+    sample INTEGER NOT NULL CHECK (sample >= 0),
+    campaign_id INTEGER NOT NULL UNIQUE REFERENCES campaigns(id),
+    parameters TEXT NOT NULL,
+    note TEXT NOT NULL DEFAULT '',
+    PRIMARY KEY (study_id, sample)
+);
+"""
+"""Tolerance studies (schema version 2): each sample is a campaign, tagged here with its
+study, its index and the parameters it was run with."""
 
 Float64Array = npt.NDArray[np.float64]
 
@@ -476,6 +498,29 @@ class IterationStats:
     """Population standard deviation over the ``ok`` runs (N)."""
 
 
+@dataclass(frozen=True)
+class StudySample:
+    """One sample of a tolerance study: a campaign and the parameters it was run with."""
+
+    sample: int
+    campaign_id: int
+    parameters: dict[str, Any]
+    note: str
+    """Why the sample's campaign failed; empty when it did not."""
+
+
+@dataclass(frozen=True)
+class StudyInfo:
+    """A stored tolerance study: its specification and its samples, in order."""
+
+    id: int
+    created: str
+    name: str
+    spec: dict[str, Any]
+    version: str
+    samples: tuple[StudySample, ...]
+
+
 Grouped = dict[tuple[str, str], dict[int, dict[int, Iteration]]]
 """Iterations by (object, finger), then run, then iteration."""
 
@@ -528,7 +573,7 @@ def _inspect_existing(path: Path) -> bool:
             f"but graspilc {__version__} reads schema version {SCHEMA_VERSION}; "
             "upgrade graspilc (pip install --upgrade graspilc) to open it"
         )
-    if version != SCHEMA_VERSION:
+    if version < 1:
         raise StoreError(
             f"{path}: expected store schema version {SCHEMA_VERSION}, found {version}; "
             "the store is damaged, restore it from a backup"
@@ -578,6 +623,8 @@ class Store:
             self._conn.execute("PRAGMA foreign_keys = ON")
             if fresh:
                 self._initialize()
+            else:
+                self._migrate()
             self._conn.execute("PRAGMA journal_mode = WAL")
             self._conn.execute("PRAGMA synchronous = FULL")
         except (sqlite3.Error, StoreError) as exc:
@@ -598,12 +645,38 @@ class Store:
                         f"{self.path} is not a graspilc store: expected an empty database, "
                         "found tables of another application; pass a new path"
                     )
-                for statement in _SCHEMA.split(";"):
+                for statement in (_SCHEMA + _STUDY_SCHEMA).split(";"):
                     if statement.strip():
                         conn.execute(statement)
                 conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
                 conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
             conn.execute("COMMIT")
+        finally:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            conn.isolation_level = "DEFERRED"
+
+    def _migrate(self) -> None:
+        """Bring a store of an older schema up to this one, in one transaction.
+
+        A store that cannot be written (read-only file or folder) stays as it is: it reads
+        as before, with no studies.
+        """
+        conn = self._conn
+        if conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION:
+            return
+        conn.isolation_level = None
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+            if conn.execute("PRAGMA user_version").fetchone()[0] == 1:
+                for statement in _STUDY_SCHEMA.split(";"):
+                    if statement.strip():
+                        conn.execute(statement)
+                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            conn.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            if "readonly" not in str(exc):
+                raise
         finally:
             if conn.in_transaction:
                 conn.execute("ROLLBACK")
@@ -1114,6 +1187,99 @@ class Store:
             )
             stats.append(IterationStats(*key, len(values), failed[key], mean, low, high, std))
         return stats
+
+    # --- tolerance studies ----------------------------------------------------------
+
+    def create_study(self, name: str, spec: Mapping[str, Any]) -> int:
+        """Store a new study (its specification, JSON-serializable) and return its id."""
+        with self._conn:
+            cursor = self._conn.execute(
+                "INSERT INTO studies (created, name, spec, version) VALUES (?, ?, ?, ?)",
+                (_utc_now(), name, _dumps("spec", spec), __version__),
+            )
+        assert cursor.lastrowid is not None
+        return cursor.lastrowid
+
+    def add_study_sample(
+        self, study_id: int, sample: int, campaign_id: int, parameters: Mapping[str, Any]
+    ) -> None:
+        """Tag campaign ``campaign_id`` as sample ``sample`` of a study, with its parameters."""
+        self._require_study(study_id)
+        self._require_campaign(campaign_id)
+        try:
+            with self._conn:
+                self._conn.execute(
+                    "INSERT INTO study_samples (study_id, sample, campaign_id, parameters) "
+                    "VALUES (?, ?, ?, ?)",
+                    (study_id, sample, campaign_id, _dumps("parameters", parameters)),
+                )
+        except sqlite3.IntegrityError as exc:
+            raise StoreError(
+                f"study {study_id} sample {sample} or campaign {campaign_id} is already "
+                f"tagged ({exc}); a campaign is one sample of one study"
+            ) from exc
+
+    def note_study_sample(self, study_id: int, sample: int, note: str) -> None:
+        """Record why a sample's campaign failed."""
+        self._require_study(study_id)
+        with self._conn:
+            self._conn.execute(
+                "UPDATE study_samples SET note = ? WHERE study_id = ? AND sample = ?",
+                (note, study_id, sample),
+            )
+
+    def study(self, study_id: int) -> StudyInfo:
+        """Return one study with its samples; a StoreError lists the stored ids if missing."""
+        self._require_study(study_id)
+        return self._studies("WHERE id = ?", (study_id,))[0]
+
+    def studies(self) -> list[StudyInfo]:
+        """Return every study, newest first (none in a read-only store of schema 1)."""
+        return self._studies("", ()) if self._has_studies() else []
+
+    def _studies(self, where: str, params: tuple[Any, ...]) -> list[StudyInfo]:
+        rows = self._conn.execute(
+            f"SELECT id, created, name, spec, version FROM studies {where} "
+            "ORDER BY created DESC, id DESC",
+            params,
+        ).fetchall()
+        out = []
+        for sid, created, name, spec, version in rows:
+            samples = self._conn.execute(
+                "SELECT sample, campaign_id, parameters, note FROM study_samples "
+                "WHERE study_id = ? ORDER BY sample",
+                (sid,),
+            ).fetchall()
+            out.append(
+                StudyInfo(
+                    sid,
+                    created,
+                    name,
+                    json.loads(spec),
+                    version,
+                    tuple(StudySample(k, c, json.loads(p), n) for k, c, p, n in samples),
+                )
+            )
+        return out
+
+    def _has_studies(self) -> bool:
+        found = self._conn.execute(
+            "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'studies'"
+        )
+        return found.fetchone() is not None
+
+    def _require_study(self, study_id: int) -> None:
+        if self._has_studies():
+            found = self._conn.execute("SELECT 1 FROM studies WHERE id = ?", (study_id,))
+            if found.fetchone() is not None:
+                return
+            ids = [r[0] for r in self._conn.execute("SELECT id FROM studies ORDER BY id")]
+        else:
+            ids = []
+        raise StoreError(
+            f"no study {study_id!r} in {self.path}: stored studies are {ids or 'none'}; "
+            "`graspilc study SPEC.toml` runs one and prints its id"
+        )
 
     # --- export ---------------------------------------------------------------------
 

@@ -105,11 +105,12 @@ class SafetyLimits:
         if not np.all(np.isfinite(cmd)):
             raise DataError(f"expected finite servo commands in degrees, found {cmd}")
         step = self.max_slew_deg_per_s * period_s
-        out = np.clip(cmd, prev - step, prev + step)
+        # minimum/maximum: np.clip's numbers at a fraction of its cost (called every sample)
+        out = np.minimum(np.maximum(cmd, prev - step), prev + step)
         if force_n is not None:
             over = np.asarray(force_n, dtype=float) > self.force_limit_n
             out = np.where(over, np.minimum(out, prev), out)
-        return np.clip(out, self.min_deg, self.max_deg)
+        return np.minimum(np.maximum(out, self.min_deg), self.max_deg)
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,9 @@ def force_to_counts(force_n: npt.ArrayLike, spec: FsrSpec = DEFAULT_FSR) -> npt.
     ndarray of int
         Counts in ``0 .. spec.max_counts``, same shape as ``force_n``.
     """
-    f = np.clip(np.asarray(force_n, dtype=float), 0.0, spec.full_scale_n)
+    # minimum/maximum rather than np.clip: the same numbers, a fraction of the call cost
+    # on a hand's five channels, read every sample.
+    f = np.minimum(np.maximum(np.asarray(force_n, dtype=float), 0.0), spec.full_scale_n)
     if spec.conductance_exponent != 1.0:  # a part off the datasheet's line
         f = spec.full_scale_n * (f / spec.full_scale_n) ** spec.conductance_exponent
     # V/Vref = Rm/(Rm + k/F) = F Rm/(F Rm + k): well defined at F = 0 (no contact).
@@ -115,17 +117,21 @@ def counts_to_force(counts: npt.ArrayLike, spec: FsrSpec = DEFAULT_FSR) -> npt.N
         Force (N) in ``[0, spec.full_scale_n]``.
     """
     c = np.asarray(counts)
-    if c.size and (np.any(c < 0) or np.any(c > spec.max_counts)):
+    if c.size and (c.min() < 0 or c.max() > spec.max_counts):
         raise DataError(
             f"expected ADC counts in 0..{spec.max_counts}, found {c.min()}..{c.max()}; "
             "check adc_bits of the FSR spec against the board"
         )
     c = c.astype(float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # Invert V/Vref = F Rm/(F Rm + k): F = k c / (Rm (cmax - c)).
-        f = spec.k_ohm_n * c / (spec.divider_ohm * (spec.max_counts - c))
-    f = np.where(c >= spec.max_counts, spec.full_scale_n, f)
-    f = np.clip(np.nan_to_num(f, nan=0.0), 0.0, spec.full_scale_n)
+    # Invert V/Vref = F Rm/(F Rm + k): F = k c / (Rm (cmax - c)); a saturated divider
+    # (c = cmax) reads full scale, and is never divided by zero.
+    f = np.divide(
+        spec.k_ohm_n * c,
+        spec.divider_ohm * (spec.max_counts - c),
+        out=np.full(c.shape, spec.full_scale_n),
+        where=c < spec.max_counts,
+    )
+    f = np.minimum(np.maximum(f, 0.0), spec.full_scale_n)
     if spec.conductance_exponent != 1.0:
         f = spec.full_scale_n * (f / spec.full_scale_n) ** (1.0 / spec.conductance_exponent)
     return f

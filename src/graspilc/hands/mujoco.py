@@ -25,6 +25,7 @@ import numpy.typing as npt
 from graspilc.errors import ConfigError, HandError
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLimits
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, read_force
+from graspilc.hands.parameters import HandParameters, apply_parameters
 from graspilc.loop import identification_grasp as loop_identification_grasp
 from graspilc.paper import PAPER_PLANT_DEN, PAPER_PLANT_NUM
 from graspilc.sysid import ArxModel, fit_arx
@@ -47,6 +48,7 @@ UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
 )
 """MuJoCo warnings that mean the simulation diverged (it then resets the state)."""
+_UNSTABLE = np.array([int(w) for w in UNSTABLE_WARNINGS])
 
 FSR_NOISE_STD_N = 0.05
 """Default FSR noise (N): about 0.25 % of the 19.62 N range, the spread of a real FSR
@@ -174,6 +176,8 @@ class MujocoHand(Hand):
         Command limits applied at every step.
     fsr : FsrSpec
         Sensor channel of every fingertip.
+    parameters : HandParameters, optional
+        This hand's deviations from the nominal model (a tolerance study's sample).
     """
 
     def __init__(
@@ -184,6 +188,7 @@ class MujocoHand(Hand):
         substeps: int = DEFAULT_SUBSTEPS,
         limits: SafetyLimits | None = None,
         fsr: FsrSpec = DEFAULT_FSR,
+        parameters: HandParameters | None = None,
     ) -> None:
         if substeps < 1:
             raise ConfigError(f"expected substeps >= 1 per control period, found {substeps}")
@@ -208,10 +213,15 @@ class MujocoHand(Hand):
                 m.geom_rgba[g, 3] = 0.0
         m.body_pos[m.body(self.object.name).id] = self.object.position_m
         self._pad_geoms = np.array([m.geom(f"{f}_pad").id for f in FINGERS])
+        self._finger_of_geom = np.full(m.ngeom, -1)
+        self._finger_of_geom[self._pad_geoms] = np.arange(len(FINGERS))
         self._servo_qpos = np.array([m.joint(f"{f}_servo").qposadr[0] for f in FINGERS])
         self._servo_dof = np.array([m.joint(f"{f}_servo").dofadr[0] for f in FINGERS])
         self._cables = np.array([m.tendon(f"{f}_cable").id for f in FINGERS])
         self._deadband = np.array(DEADBAND_DEG)
+        self.parameters = parameters or HandParameters()
+        if parameters is not None:
+            self._deadband = apply_parameters(m, self.object.name, parameters, DEADBAND_DEG)
         self._command = np.full(self.n_fingers, self.limits.open_deg)
         self._target = self._command.copy()
         self._force = np.zeros(self.n_fingers)
@@ -284,14 +294,18 @@ class MujocoHand(Hand):
         """Normal contact force on each FSR pad now (N), before the sensor path."""
         m, d = self.model, self.data
         force = np.zeros(self.n_fingers)
+        if not d.ncon:
+            return force
         wrench = np.zeros(6)
-        pads = self._pad_geoms
-        for i in range(d.ncon):
-            c = d.contact[i]
-            hit = np.flatnonzero((pads == c.geom1) | (pads == c.geom2))
-            if hit.size:
-                mujoco.mj_contactForce(m, d, i, wrench)
-                force[hit[0]] += wrench[0]
+        # Pads never touch each other, so a contact loads at most one of them; find the
+        # pad contacts with array lookups (this runs every sample), in contact order.
+        g1, g2 = d.contact.geom1, d.contact.geom2
+        finger = np.where(
+            self._finger_of_geom[g1] >= 0, self._finger_of_geom[g1], self._finger_of_geom[g2]
+        )
+        for i in np.flatnonzero(finger >= 0):
+            mujoco.mj_contactForce(m, d, int(i), wrench)
+            force[finger[i]] += wrench[0]
         return force
 
     def penetration_m(self) -> float:
@@ -321,7 +335,7 @@ class MujocoHand(Hand):
     def _read(self, faults: Fault) -> Reading:
         # MuJoCo resets a diverged simulation and only counts a warning: a reading after
         # that is not physics, so it must not pass for one (mj_resetData clears the counts).
-        if any(self.data.warning[int(w)].number for w in UNSTABLE_WARNINGS):
+        if self.data.warning.number[_UNSTABLE].any():
             faults |= Fault.SENSOR
         self._force = read_force(self.true_force_n(), self.rng, self.noise_std_n, self.fsr)
         return Reading(

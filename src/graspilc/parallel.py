@@ -1,0 +1,168 @@
+"""Where a campaign's grasps run: in this process, in worker processes, or on a Dask cluster.
+
+The identification of an object and each learning run are independent given their seeds
+(every grasp resets the hand and reseeds its randomness), so they can run anywhere; the
+process that owns the store receives what they did and writes it in the order a serial
+campaign writes (:mod:`graspilc.campaign`). A local pool and a cluster are both a
+:class:`concurrent.futures.Executor` (Dask's ``Client.get_executor()`` is one), so they
+share one code path; :func:`open_pool` makes either.
+
+On a cluster, every worker needs the same graspilc and MuJoCo as this process (checked
+before the first task): MuJoCo's results are bit-identical only for the same build.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import sys
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import metadata
+
+from graspilc.errors import ConfigError
+
+CONNECT_TIMEOUT_S = 10.0
+"""How long to wait for a Dask scheduler to answer (s)."""
+
+
+@dataclass(frozen=True)
+class Pool:
+    """An executor and how many tasks it runs at once.
+
+    Attributes
+    ----------
+    executor : concurrent.futures.Executor
+        Local worker processes or a Dask cluster's executor.
+    slots : int
+        Tasks it runs at the same time (processes, or the cluster's worker threads).
+    where : str
+        What it is, for the user.
+    """
+
+    executor: Executor
+    slots: int
+    where: str
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS reports it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def versions() -> dict[str, str]:
+    """graspilc and MuJoCo versions of this process (compared with a cluster's workers)."""
+    import mujoco
+
+    return {"graspilc": metadata.version("graspilc"), "mujoco": mujoco.__version__}
+
+
+def _ignore_sigint() -> None:
+    # Ctrl+C is the parent's to handle: it stops submitting, keeps what is stored, and
+    # lets the workers finish the task in hand.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextmanager
+def open_pool(workers: int | None = None, scheduler: str | None = None) -> Iterator[Pool | None]:
+    """Worker processes, a Dask cluster, or None for this process alone.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local worker processes; 1 runs everything in this process (None: one per core).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``); excludes ``workers``.
+
+    Yields
+    ------
+    Pool or None
+        None when the work runs in this process.
+
+    Raises
+    ------
+    ConfigError
+        Both or bad values given, Dask missing, the scheduler unreachable or without
+        workers, or workers with another graspilc or MuJoCo.
+    """
+    if scheduler is not None:
+        if workers is not None:
+            raise ConfigError(
+                f"expected either --workers or --scheduler, found both ({workers} and "
+                f"{scheduler!r}): a cluster's workers are started with `dask worker`"
+            )
+        with _cluster(scheduler) as pool:
+            yield pool
+        return
+    n = available_cores() if workers is None else workers
+    if n < 1:
+        raise ConfigError(f"expected --workers >= 1, found {n}; give 1 to run in this process")
+    if n == 1:
+        yield None
+        return
+    # fork where it is safe (Linux): workers start in milliseconds with graspilc and
+    # MuJoCo already imported; spawn elsewhere.
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    executor = ProcessPoolExecutor(
+        n, mp_context=multiprocessing.get_context(method), initializer=_ignore_sigint
+    )
+    try:
+        # Start every worker now, before the caller starts threads (a progress display).
+        for f in [executor.submit(os.getpid) for _ in range(n)]:
+            f.result()
+        yield Pool(executor, n, f"{n} worker processes")
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
+
+
+@contextmanager
+def _cluster(address: str) -> Iterator[Pool]:
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ConfigError(
+            "--scheduler needs Dask, which is not installed: pip install 'graspilc[cluster]' "
+            "here and on every worker machine"
+        ) from None
+    try:
+        client = Client(address, timeout=CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(
+            f"cannot reach a Dask scheduler at {address!r} ({exc}); start one with "
+            "`dask scheduler`, workers with `dask worker ADDRESS`, and pass the address "
+            "the scheduler prints (tcp://HOST:8786)"
+        ) from None
+    try:
+        ours = versions()
+        try:
+            theirs = client.run(versions)
+        except Exception as exc:  # a worker that cannot unpickle graspilc's function
+            raise ConfigError(
+                f"the Dask workers at {address} cannot run graspilc ({exc}); install "
+                f"graspilc {ours['graspilc']} on every worker machine"
+            ) from None
+        if not theirs:
+            raise ConfigError(
+                f"the Dask scheduler at {address} has no workers; start some with "
+                f"`dask worker {address}`"
+            )
+        odd = {w: v for w, v in theirs.items() if v != ours}
+        if odd:
+            raise ConfigError(
+                f"expected every Dask worker to run {ours} (this process), found {odd}; "
+                "install the same graspilc and MuJoCo there (MuJoCo's numbers are the same "
+                "only for the same build)"
+            )
+        slots = sum(client.nthreads().values())
+        executor = client.get_executor(pure=False)
+        try:
+            yield Pool(executor, slots, f"Dask cluster at {address}: {len(theirs)} workers")
+        finally:
+            executor.shutdown(wait=False)
+    finally:
+        client.close()
