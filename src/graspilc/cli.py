@@ -115,6 +115,36 @@ def names(values: list[str] | None) -> list[str] | None:
     return [v.strip() for text in values for v in text.split(",") if v.strip()] or None
 
 
+WORKERS_HELP = (
+    "Worker processes the grasps run in (default: one per core; 1: this process; "
+    "the serial backend: 1). The store ends the same for any number."
+)
+SCHEDULER_HELP = (
+    "Run the grasps on the Dask cluster whose scheduler is at this address "
+    "(tcp://HOST:8786; needs graspilc[cluster] here and on the workers)."
+)
+
+
+def check_pool_options(workers: int | None, scheduler: str | None) -> None:
+    """Refuse --workers below 1, or --workers with --scheduler, before anything opens."""
+    if workers is not None and workers < 1:
+        fail(f"--workers: expected 1 or more worker processes, found {workers}")
+    if workers is not None and scheduler is not None:
+        fail(
+            f"give --workers or --scheduler, not both (found --workers {workers} and "
+            f"--scheduler {scheduler}): a cluster's workers are started with `dask worker`"
+        )
+
+
+def pool_for(backend: str, workers: int | None, scheduler: str | None) -> Any:
+    """Where the grasps run: a real hand (serial) is driven from this process by default."""
+    from graspilc.parallel import open_pool
+
+    if backend == "serial" and workers is None and scheduler is None:
+        workers = 1
+    return open_pool(workers, scheduler)
+
+
 OBJECT_NAMES = "spool, ball, dowel"
 FINGER_NAMES = "thumb, index, middle, ring, little"
 
@@ -153,6 +183,8 @@ def run(
     config: str | None = typer.Option(None, help="TOML file whose fields mirror these options."),
     store: str | None = typer.Option(None, "--store", help="Experiment store (graspilc.sqlite)."),
     resume_id: int | None = typer.Option(None, "--resume", help="Continue a stored campaign."),
+    workers: int | None = typer.Option(None, "--workers", help=WORKERS_HELP),
+    scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Run a learning campaign: identify, design, and learn over grasps, for each object."""
@@ -186,6 +218,7 @@ def run(
         "port": port,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    check_pool_options(workers, scheduler)
     if no_filter:
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")
@@ -222,9 +255,18 @@ def run(
                     "give no other campaign option (only --iterations, to learn on, "
                     "and --port, for a serial campaign on another port)"
                 )
-            with Store(path, create=False) as db, progress:
+            with (
+                Store(path, create=False) as db,
+                pool_for(db.campaign(resume_id).config["backend"], workers, scheduler) as pool,
+                progress,
+            ):
                 campaign.resume(
-                    db, resume_id, tick, overrides.get("iterations"), port=overrides.get("port")
+                    db,
+                    resume_id,
+                    tick,
+                    overrides.get("iterations"),
+                    port=overrides.get("port"),
+                    pool=pool,
                 )
                 return campaign.summary(db, resume_id)
         learning_gain = overrides.pop("gain", None)
@@ -233,8 +275,8 @@ def run(
             key = "ptype_gain" if cfg.law == "p-type" else "gain"
             cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
         campaign.check(cfg)  # before the store is opened: a refusal writes nothing
-        with Store(path) as db, progress:
-            cid = campaign.start(cfg, db, tick)
+        with pool_for(cfg.backend, workers, scheduler) as pool, Store(path) as db, progress:
+            cid = campaign.start(cfg, db, tick, pool=pool)
             return campaign.summary(db, cid)
 
     try:
