@@ -26,9 +26,7 @@ CLOCK_COLUMNS = {"created", "saved"}
 def store_rows(path: Path) -> dict[str, list[tuple]]:
     """Every row of every table, in rowid order, without the wall-clock columns."""
     with sqlite3.connect(path) as conn:
-        tables = [
-            t for (t,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
-        ]
+        tables = [t for (t,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
         out = {}
         for t in tables:
             cursor = conn.execute(f"SELECT * FROM {t} ORDER BY rowid")
@@ -91,15 +89,17 @@ def test_an_error_leaves_the_store_as_the_serial_campaign_leaves_it(tmp_path):
 
 def test_the_serial_backend_and_bad_pool_options_are_refused(tmp_path):
     cfg = make_config({"backend": "serial", "port": "loop://"})
-    with parallel.open_pool(2) as pool, Store(tmp_path / "s.sqlite") as db:
-        with pytest.raises(ConfigError, match="one real hand over one port.*--workers 1"):
-            campaign.execute(db, db.create_campaign({}, seed=0), cfg, pool=pool)
-    with pytest.raises(ConfigError, match="either --workers or --scheduler"):
-        with parallel.open_pool(2, "tcp://127.0.0.1:8786"):
-            pass
-    with pytest.raises(ConfigError, match="expected --workers >= 1"):
-        with parallel.open_pool(0):
-            pass
+    with (
+        parallel.open_pool(2) as pool,
+        Store(tmp_path / "s.sqlite") as db,
+        pytest.raises(ConfigError, match="one real hand over one port.*--workers 1"),
+    ):
+        campaign.execute(db, db.create_campaign({}, seed=0), cfg, pool=pool)
+    both = pytest.raises(ConfigError, match="either --workers or --scheduler")
+    with both, parallel.open_pool(2, "tcp://127.0.0.1:8786"):
+        pass
+    with pytest.raises(ConfigError, match="expected --workers >= 1"), parallel.open_pool(0):
+        pass
     result = runner.invoke(app, ["run", "--workers", "0", "--store", str(tmp_path / "n.sqlite")])
     assert result.exit_code == 2 and "--workers: expected 1 or more" in result.stderr
     assert not (tmp_path / "n.sqlite").exists()  # a refusal writes nothing
