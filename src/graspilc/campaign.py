@@ -123,7 +123,9 @@ def make_hand(config: CampaignConfig, object_name: str) -> Hand:
     noise = FSR_NOISE_STD_N if config.noise_n is None else config.noise_n
     if config.backend == "mujoco":
         object_spec(object_name).check_pads(config.fingers)
-        return MujocoHand(object_name=object_name, seed=config.seed, noise_std_n=noise)
+        return MujocoHand(
+            object_name=object_name, seed=config.seed, noise_std_n=noise, parameters=config.hand
+        )
     if config.backend == "lti":
         from graspilc.hands.lti import LtiHand
 

@@ -136,6 +136,42 @@ def check_pool_options(workers: int | None, scheduler: str | None) -> None:
         )
 
 
+def grasp_progress(disable: bool) -> tuple[Any, Callable[[str, int, int, int, int], None]]:
+    """One progress bar over every grasp of a command, and the callback that moves it."""
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TaskID,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    progress = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} grasps"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=err_console,
+        disable=disable,
+    )
+    tasks: list[TaskID] = []
+
+    def tick(obj: str, run_index: int, iteration: int, done: int, total: int) -> None:
+        if not tasks:  # the bar appears with the first grasp, never before a refusal
+            tasks.append(progress.add_task("", total=total))
+        progress.update(
+            tasks[0],
+            completed=done,
+            total=total,
+            description=f"{obj} run {run_index} iteration {iteration}",
+        )
+
+    return progress, tick
+
+
 def pool_for(backend: str, workers: int | None, scheduler: str | None) -> Any:
     """Where the grasps run: a real hand (serial) is driven from this process by default."""
     from graspilc.parallel import open_pool
@@ -188,14 +224,6 @@ def run(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Run a learning campaign: identify, design, and learn over grasps, for each object."""
-    from rich.progress import (
-        BarColumn,
-        Progress,
-        TaskID,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
     from rich.table import Table
 
     from graspilc import campaign
@@ -223,28 +251,7 @@ def run(
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")
         overrides["cutoff_hz"] = None
-    progress = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} grasps"),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        console=err_console,
-        disable=as_json,
-    )
-    tasks: list[TaskID] = []
-
-    def tick(obj: str, run_index: int, iteration: int, done: int, total: int) -> None:
-        if not tasks:  # the bar appears with the first grasp, never before a refusal
-            tasks.append(progress.add_task("", total=total))
-        progress.update(
-            tasks[0],
-            completed=done,
-            total=total,
-            description=f"{obj} run {run_index} iteration {iteration}",
-        )
-
+    progress, tick = grasp_progress(as_json)
     path = store or DEFAULT_STORE_PATH
 
     def job() -> dict[str, Any]:
@@ -694,10 +701,22 @@ def report(
     out: str | None = typer.Option(
         None, "--out", help="Output folder (default: report-ID in the current folder)."
     ),
+    study: bool = typer.Option(
+        False, "--study", help="ID is a study (`graspilc study`): its figures, in study-ID."
+    ),
 ) -> None:
     """Write a campaign's figures (PNG, SVG) and a self-contained HTML page into a folder."""
     from graspilc.report import write_report
 
+    if study:
+        from graspilc.studyreport import write_study_report
+
+        with _open_store(store) as db:
+            page = run_or_fail(
+                lambda: write_study_report(db, campaign_id, out or f"study-{campaign_id}")
+            )
+        console.print(f"wrote {page}", highlight=False, soft_wrap=True)
+        return
     with _open_store(store) as db:
         page = run_or_fail(lambda: write_report(db, campaign_id, out or f"report-{campaign_id}"))
     console.print(f"wrote {page}", highlight=False, soft_wrap=True)
@@ -1138,6 +1157,110 @@ def floor(
                 f"{v['converged_over_floor']:.2f}",
             )
     console.print(table)
+
+
+# --- graspilc study (graspilc.tolerance) ---
+
+
+@app.command()
+def study(
+    spec: str = typer.Argument(
+        ..., metavar="SPEC.toml", help="Study file (examples/tolerance.toml)."
+    ),
+    samples: int | None = typer.Option(
+        None, "--samples", help="Draws of the [hand] ranges (default: the file's samples)."
+    ),
+    workers: int | None = typer.Option(None, "--workers", help=WORKERS_HELP),
+    scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    store: str | None = typer.Option(None, "--store", help="Experiment store (graspilc.sqlite)."),
+    as_json: bool = typer.Option(False, "--json", help="Print every sample and the analysis."),
+) -> None:
+    """Tolerance study: the campaign on many builds of the hand; spread, and what moves it."""
+    from graspilc.store import DEFAULT_STORE_PATH, Store
+    from graspilc.tolerance import load_spec, prepare, run_study, study_result
+
+    check_pool_options(workers, scheduler)
+    progress, tick = grasp_progress(as_json)
+    path = store or DEFAULT_STORE_PATH
+
+    def job() -> dict[str, Any]:
+        s = load_spec(spec)
+        prepare(s, samples)  # every sample checked before the store is opened
+        with pool_for("mujoco", workers, scheduler) as pool, Store(path) as db, progress:
+            sid = run_study(s, db, samples, tick, pool)
+            return study_result(db, sid)
+
+    try:
+        out = run_or_fail(job)
+    except KeyboardInterrupt:
+        err_console.print(
+            "interrupted: every sample is a campaign; continue one with "
+            f"`graspilc run --resume ID --store {path}` (`graspilc runs list` shows them)",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(130) from None
+    if as_json:
+        print_json(out)
+        return
+    print_study(out, path)
+
+
+def print_study(out: dict[str, Any], path: Any) -> None:
+    """The samples, the spread of their outcomes and what moves them, as tables."""
+    from rich.table import Table
+
+    varied = out["varied"]
+    objects = list(out["spread"])
+    samples = Table(
+        "sample",
+        "campaign",
+        "parameters",
+        *(f"{o}: converged (N), reduction" for o in objects),
+        title=f"study {out['study']} ({out['name']}): {len(out['samples'])} samples",
+    )
+    for s in out["samples"]:
+        cells = []
+        for o in objects:
+            oc = s["outcomes"].get(o, {})
+            conv, red = oc.get("converged_error_n"), oc.get("reduction")
+            cells.append("-" if conv is None or red is None else f"{conv:.3f}, {100 * red:.0f} %")
+        samples.add_row(
+            str(s["sample"]),
+            str(s["campaign"]) + ("" if s["status"] == "finished" else f" ({s['status']})"),
+            "\n".join(f"{k} = {s['parameters'][k]:.4g}" for k in varied),
+            *cells,
+        )
+    console.print(samples)
+    spread = Table("object", "outcome", "samples", "min", "median", "max", "std", "moves it most")
+    for o in objects:
+        for what, unit in (("converged_error_n", 1.0), ("reduction", 100.0)):
+            sp, sens = out["spread"][o][what], out["sensitivity"][o][what]
+            most = sens["moves_most"]
+            rho = sens["parameters"][most]["spearman"] if most else None
+            p_value = sens["parameters"][most]["p_value"] if most else None
+            spread.add_row(
+                o,
+                "converged error (N)" if unit == 1.0 else "reduction (%)",
+                str(sp["samples"]),
+                *(
+                    "-" if sp[k] is None else f"{unit * sp[k]:.3g}"
+                    for k in ("min", "median", "max", "std")
+                ),
+                "-" if most is None else f"{most} (Spearman ρ {rho:+.2f}, p {p_value:.2g})",
+            )
+    console.print(spread)
+    for s in out["samples"]:
+        if s["note"]:
+            err_console.print(
+                f"[yellow]sample {s['sample']} failed:[/] {escape(s['note'])}",
+                highlight=False,
+                soft_wrap=True,
+            )
+    console.print(
+        f"stored in {path}; figures: graspilc report {out['study']} --study",
+        highlight=False,
+    )
 
 
 def main() -> None:  # pragma: no cover - console entry point
