@@ -9,6 +9,7 @@ import json
 import math
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -222,6 +223,9 @@ def run(
     workers: int | None = typer.Option(None, "--workers", help=WORKERS_HELP),
     scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    live: bool = typer.Option(
+        False, "--live", help="Show each grasp's force against its reference as it happens."
+    ),
 ) -> None:
     """Run a learning campaign: identify, design, and learn over grasps, for each object."""
     from rich.table import Table
@@ -252,6 +256,18 @@ def run(
             fail("give --cutoff-hz or --no-filter, not both")
         overrides["cutoff_hz"] = None
     progress, tick = grasp_progress(as_json)
+    display: Any = progress
+    if live and not as_json:
+        if scheduler is not None or (workers or 1) > 1:
+            fail(
+                "--live draws the grasps this process runs: give --workers 1 (or no "
+                f"--workers) with --live, found --workers {workers}"
+                + (f" --scheduler {scheduler}" if scheduler else "")
+            )
+        workers = 1
+        from graspilc.live import live_display
+
+        display = live_display(progress, err_console)
     path = store or DEFAULT_STORE_PATH
 
     def job() -> dict[str, Any]:
@@ -265,7 +281,7 @@ def run(
             with (
                 Store(path, create=False) as db,
                 pool_for(db.campaign(resume_id).config["backend"], workers, scheduler) as pool,
-                progress,
+                display,
             ):
                 campaign.resume(
                     db,
@@ -282,7 +298,7 @@ def run(
             key = "ptype_gain" if cfg.law == "p-type" else "gain"
             cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
         campaign.check(cfg)  # before the store is opened: a refusal writes nothing
-        with pool_for(cfg.backend, workers, scheduler) as pool, Store(path) as db, progress:
+        with pool_for(cfg.backend, workers, scheduler) as pool, Store(path) as db, display:
             cid = campaign.start(cfg, db, tick, pool=pool)
             return campaign.summary(db, cid)
 
@@ -680,15 +696,103 @@ def view(
     out: str = typer.Option("grasp_frames", help="Folder for the PNG frames."),
     object_name: str = typer.Option("spool", "--object", help="spool, ball or dowel."),
     frames: int = typer.Option(12, help="Number of frames."),
+    film: str | None = typer.Option(
+        None, "--film", help="Film a controlled grasp instead: FILE.gif (or .mp4 with ffmpeg)."
+    ),
+    campaign_id: int | None = typer.Option(
+        None, "--campaign", help="--film: replay this stored MuJoCo campaign's grasp."
+    ),
+    store: str | None = typer.Option(None, "--store", help="--film: store of --campaign."),
+    run: int = typer.Option(0, "--run", help="--film: learning run of the grasp."),
+    iteration: int | None = typer.Option(
+        None, "--iteration", help="--film: iteration of the grasp (default: the last)."
+    ),
+    finger: str | None = typer.Option(None, "--finger", help="--film: finger to look at."),
+    camera: str = typer.Option("finger", "--camera", help="--film: finger (close-up) or hand."),
+    width: int = typer.Option(480, "--width", help="--film: image width (pixels)."),
+    height: int = typer.Option(360, "--height", help="--film: image height (pixels)."),
+    every: int = typer.Option(2, "--every", help="--film: film every N-th control period."),
 ) -> None:
-    """Render a five-finger grasp of the MuJoCo hand to PNG frames (offscreen)."""
+    """Render a five-finger grasp of the MuJoCo hand to PNG frames (offscreen).
+
+    With --film: replay a stored grasp (of --campaign, or of a short campaign run for it
+    into a temporary store) and write an animated GIF of the controlled finger on the
+    object with the stored force and reference drawn beside it.
+    """
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
+    if film is not None:
+        _film(
+            film,
+            campaign_id,
+            store,
+            object_name,
+            run,
+            iteration,
+            finger,
+            camera,
+            (width, height),
+            every,
+        )
+        return
     from graspilc.hands.mujoco import render_grasp
 
     files = run_or_fail(lambda: render_grasp(out, object_name, n_frames=frames))
     console.print(f"wrote {len(files)} frames to {out}/ (last: {files[-1].name})")
+
+
+def _film(
+    path: str,
+    campaign_id: int | None,
+    store: str | None,
+    object_name: str,
+    run: int,
+    iteration: int | None,
+    finger: str | None,
+    camera: str,
+    size: tuple[int, int],
+    every: int,
+) -> None:
+    """`graspilc view --film`: film a stored grasp (running a short campaign if none given)."""
+    import tempfile
+
+    from graspilc.view import film_grasp
+
+    def job() -> Any:
+        if campaign_id is not None:
+            with _open_store(store) as db:
+                return film_grasp(
+                    db, campaign_id, path, object_name, run, iteration, finger, camera, *size, every
+                )
+        from graspilc import campaign
+        from graspilc.config import make_config
+        from graspilc.store import Store
+
+        cfg = make_config(
+            {
+                "backend": "mujoco",
+                "objects": [object_name],
+                "runs": 1,
+                "iterations": 2 if iteration is None else iteration,
+                "fingers": [finger or "thumb"],
+            }
+        )
+        err_console.print(
+            f"running a short campaign ({object_name}, 1 run, iterations "
+            f"0..{cfg.iterations}) to film its last grasp ..."
+        )
+        with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "view.sqlite") as db:
+            cid = campaign.start(cfg, db)
+            return film_grasp(db, cid, path, object_name, 0, None, finger, camera, *size, every)
+
+    result = run_or_fail(job)
+    console.print(
+        f"wrote {result.path} ({result.frames} frames) and {result.sidecar}; replayed force "
+        f"within {result.replay_max_deviation_n:.3g} N of the stored grasp",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 # --- graspilc report (graspilc.report) ---

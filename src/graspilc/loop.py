@@ -12,7 +12,9 @@ learned from is ``e = r - y`` over the N samples.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, replace
 
 import control
@@ -74,6 +76,26 @@ class DiscreteFilter:
         s[:, :-1] = s[:, 1:] + np.outer(xs, self.b[1:-1]) - np.outer(y, self.a[1:-1])
         s[:, -1] = self.b[-1] * xs - self.a[-1] * y
         return y
+
+
+Observer = Callable[[int, int, tuple[int, ...], Array, Array], None]
+"""Told at every force-control sample of a grasp: sample k, samples N, finger indices,
+reference (N) and measured force (N) of those fingers at k."""
+_OBSERVER: ContextVar[Observer | None] = ContextVar("graspilc_sample_observer", default=None)
+
+
+@contextmanager
+def observe(observer: Observer) -> Iterator[None]:
+    """Call ``observer`` at every force-control sample of the grasps run inside.
+
+    For live displays: it costs one function call per sample, and it is local to this
+    thread and process (grasps run in worker processes are not observed).
+    """
+    token = _OBSERVER.set(observer)
+    try:
+        yield
+    finally:
+        _OBSERVER.reset(token)
 
 
 @dataclass(frozen=True)
@@ -310,7 +332,11 @@ def run_trial(
         hand, fingers, threshold_n, approach_speed_deg_per_s, first, pregrasp_deg
     )
 
+    watch = _OBSERVER.get()
+
     def control_law(k: int, y: Array) -> Array:
+        if watch is not None:
+            watch(k, n, tuple(int(i) for i in fingers), r[:, k], y)
         e = r[:, k] + uf[:, k] - y
         return np.array([f.step(e[i : i + 1])[0] for i, f in enumerate(filters)])
 
