@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +17,9 @@ from typer.testing import CliRunner
 from graspilc import campaign
 from graspilc.cli import app
 from graspilc.config import make_config
-from graspilc.errors import ConfigError, HandError
+from graspilc.errors import ConfigError
 from graspilc.store import Store
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-from graspilc.view import film_grasp  # noqa: E402
+from graspilc.view import film_grasp
 
 runner = CliRunner()
 W, H = 320, 240
@@ -36,24 +36,39 @@ def stored(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
     return path, cid
 
 
+def film_cli(args: list[str]) -> subprocess.CompletedProcess[str]:
+    """`graspilc view --film ...` in its own process: MuJoCo picks its GL back end when it
+    is first imported, which in this test process may have happened without MUJOCO_GL."""
+    env = os.environ | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    out = subprocess.run(
+        [sys.executable, "-m", "graspilc", "view", "--film", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    if out.returncode == 2 and "OpenGL" in out.stderr and not os.environ.get("CI"):
+        pytest.skip("no offscreen OpenGL here (CI installs libegl1 libosmesa6)")
+    return out
+
+
 @pytest.fixture(scope="module")
 def filmed(stored: tuple[Path, int], tmp_path_factory: pytest.TempPathFactory) -> dict:
     path, cid = stored
-    out = tmp_path_factory.mktemp("gif") / "grasp.gif"
+    gif = tmp_path_factory.mktemp("gif") / "grasp.gif"
+    size = ["--width", str(W), "--height", str(H), "--every", "3"]
+    out = film_cli([str(gif), "--campaign", str(cid), "--store", str(path), *size])
+    assert out.returncode == 0, out.stderr
     with Store(path) as store:
-        try:
-            film = film_grasp(store, cid, out, width=W, height=H, every=3)
-        except HandError as exc:
-            if "OpenGL" in str(exc) and not os.environ.get("CI"):
-                pytest.skip("no offscreen OpenGL here (CI installs libegl1 libosmesa6)")
-            raise
         last = store.iterations(cid)[("spool", "thumb")][0][1]
-    return {"film": film, "last": last, "data": json.loads(film.sidecar.read_text())}
+    data = json.loads(gif.with_suffix(".json").read_text())
+    return {"gif": gif, "last": last, "data": data, "stdout": out.stdout}
 
 
 def test_the_replay_is_the_stored_grasp_and_the_trace_is_the_stored_data(filmed: dict) -> None:
-    film, last, data = filmed["film"], filmed["last"], filmed["data"]
-    assert film.replay_max_deviation_n == 0.0  # same seed, commands, physics: same grasp
+    last, data = filmed["last"], filmed["data"]
+    assert data["replay_max_deviation_n"] == 0.0  # same seed, commands, physics: same grasp
+    assert "replayed force within 0 N of the stored grasp" in filmed["stdout"]
     assert (data["run"], data["iteration"], data["finger"]) == (0, 1, "thumb")
     trace = data["trace"]["thumb"]
     assert_array_equal(trace["force_n"], last.force)
@@ -63,13 +78,13 @@ def test_the_replay_is_the_stored_grasp_and_the_trace_is_the_stored_data(filmed:
 
 
 def test_the_gif_has_a_frame_per_filmed_period_and_the_finger_moves(filmed: dict) -> None:
-    film, data = filmed["film"], filmed["data"]
+    data = filmed["data"]
     times = np.array(data["frame_time_s"])
-    assert film.frames == times.size > 10
+    assert times.size > 10
     assert times[0] < 0.0 < times[-1]  # the approach, then force control
     assert np.allclose(np.diff(times), 3 * 0.0568)
-    with Image.open(film.path) as gif:
-        assert gif.n_frames == film.frames
+    with Image.open(filmed["gif"]) as gif:
+        assert gif.n_frames == times.size
         assert gif.size == (2 * W, H + 60)  # camera and trace side by side, 100 dpi
         first = np.asarray(gif.convert("RGB"), dtype=float)
         gif.seek(gif.n_frames - 1)
@@ -99,16 +114,13 @@ def test_bad_film_requests_are_refused(stored: tuple[Path, int], tmp_path: Path)
             film_grasp(store, cid, tmp_path / "x.gif", run=3, iteration=0)
 
 
-def test_cli_film_of_a_stored_campaign(
-    filmed: dict, stored: tuple[Path, int], tmp_path: Path
-) -> None:
+def test_cli_small_film_and_refusal(stored: tuple[Path, int], tmp_path: Path) -> None:
     path, cid = stored
     out = tmp_path / "cli.gif"
-    args = ["view", "--film", str(out), "--campaign", str(cid), "--store", str(path)]
-    result = runner.invoke(app, [*args, "--width", "64", "--height", "48", "--every", "8"])
-    assert result.exit_code == 0, result.output
-    assert "replayed force within 0 N of the stored grasp" in result.stdout
+    where = ["--campaign", str(cid), "--store", str(path)]
+    result = film_cli([str(out), *where, "--width", "64", "--height", "48", "--every", "8"])
+    assert result.returncode == 0, result.stderr
     with Image.open(out) as gif:
         assert gif.size == (640, 300)  # the smallest film: the trace stays readable
-    result = runner.invoke(app, [*args[:2], str(tmp_path / "x.png"), *args[3:]])
+    result = runner.invoke(app, ["view", "--film", str(tmp_path / "x.png"), *where])
     assert result.exit_code == 2 and "expected a .gif or .mp4 file" in result.stderr
