@@ -7,9 +7,10 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from graspilc import campaign
+from graspilc.campaign import make_hand
 from graspilc.config import make_config
 from graspilc.errors import HandError
-from graspilc.hands.emulator import LinkFaults, emulated_port
+from graspilc.hands.emulator import BoardTiming, LinkFaults, emulated_port
 from graspilc.store import Store
 
 FIELDS = {"objects": ["spool"], "runs": 2, "iterations": 2, "seed": 5}
@@ -24,10 +25,10 @@ def arrays(db: Store, cid: int) -> dict:
     return out
 
 
-def test_campaign_through_the_emulator_equals_the_backend_directly(tmp_path):
+def test_campaign_through_the_emulator_equals_the_backend_a_tick_late(tmp_path):
     direct = make_config({"backend": "lti", **FIELDS})
     with Store(tmp_path / "direct.sqlite") as db:
-        cid = campaign.start(direct, db)
+        cid = campaign.start(direct, db, hand_factory=lambda c, o: BoardTiming(make_hand(c, o)))
         expected, expected_summary = arrays(db, cid), campaign.summary(db, cid)["objects"]
     with emulated_port(campaign.make_hand(direct, "spool"), watchdog_s=5.0) as port:
         serial = make_config({"backend": "serial", "port": port, **FIELDS})
@@ -39,6 +40,10 @@ def test_campaign_through_the_emulator_equals_the_backend_directly(tmp_path):
         for a, b in zip(expected[key], got[key], strict=True):
             assert_array_equal(a, b)
     assert got_summary == expected_summary
+    thumb = got_summary["spool"]["fingers"]["thumb"]
+    assert thumb["delay_samples"] == 2  # the board's sample on top of the plant's
+    norms = [it["error_norm_mean"] for it in thumb["iterations"]]
+    assert norms[2] < 0.5 * norms[0]
 
 
 def test_damaged_frames_fail_grasps_that_are_never_learned_from(tmp_path):

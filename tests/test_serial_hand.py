@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from graspilc.cli import app
 from graspilc.errors import DataError, HandError
 from graspilc.hands.base import Fault, Hand, Reading, SafetyLimits
-from graspilc.hands.emulator import Emulator, LinkFaults, emulated_port
+from graspilc.hands.emulator import BoardTiming, Emulator, LinkFaults, emulated_port
 from graspilc.hands.fsr import read_force
 from graspilc.hands.serial import SerialHand
 
@@ -75,8 +75,8 @@ def assert_same(a: list[Reading], b: list[Reading]) -> None:
         assert (x.faults, x.sequence, x.time_s) == (y.faults, y.sequence, y.time_s)
 
 
-def test_trials_through_the_emulator_equal_trials_on_the_backend() -> None:
-    direct = ToyHand()
+def test_trials_through_the_emulator_equal_trials_on_the_backend_a_tick_late() -> None:
+    direct = BoardTiming(ToyHand())
     expected = [run_trial(direct, seed) for seed in (11, 12)]
     start = time.monotonic()
     with emulated_port(ToyHand()) as port, SerialHand(port, **FAST) as hand:
@@ -121,7 +121,7 @@ def test_link_faults_are_reported_never_hidden(kind: str, link: LinkFaults) -> N
 
 def test_small_delays_within_the_timeout_are_lossless() -> None:
     link = LinkFaults(delay=0.3, delay_s=0.005)
-    direct = run_trial(ToyHand(), 4)
+    direct = run_trial(BoardTiming(ToyHand()), 4)
     with Emulator(ToyHand(), link=link, seed=1) as emu, SerialHand(emu.path, **FAST) as hand:
         got = run_trial(hand, 4)
         assert emu.injected["delay"] > 5
@@ -234,12 +234,12 @@ def test_cli_ports_runs() -> None:
     assert result.output.lstrip().startswith("[")
 
 
-def test_the_campaign_lti_hand_through_the_emulator_is_bit_identical() -> None:
+def test_the_campaign_lti_hand_through_the_emulator_is_bit_identical_a_tick_late() -> None:
     from graspilc.campaign import make_hand
     from graspilc.config import make_config
 
     config = make_config({"backend": "lti", "objects": ["spool"], "seed": 3})
-    direct = make_hand(config, "spool")
+    direct = BoardTiming(make_hand(config, "spool"))
     expected = [run_trial(direct, seed, n=80) for seed in (1, 2)]
     with emulated_port(make_hand(config, "spool")) as port, SerialHand(port, **FAST) as hand:
         got = [run_trial(hand, seed, n=80) for seed in (1, 2)]

@@ -5,6 +5,7 @@ With CI=true a missing simavr fails these tests instead of skipping them.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -12,15 +13,24 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 import serial
 from numpy.testing import assert_allclose, assert_array_equal
 
 from graspilc.hands import protocol as p
-from graspilc.hands.base import Fault
-from graspilc.hands.fsr import counts_to_force, force_to_counts
+from graspilc.hands.base import Fault, Hand, Reading, SafetyLimits
+from graspilc.hands.emulator import emulated_port
+from graspilc.hands.fsr import counts_to_force, force_to_counts, read_force
 from graspilc.hands.serial import SerialHand
-from graspilc.hands.simavr import Chip, ServoCalibration, Tick, build_firmware, build_harness
+from graspilc.hands.simavr import (
+    Chip,
+    FirmwareEmulator,
+    ServoCalibration,
+    Tick,
+    build_firmware,
+    build_harness,
+)
 
 M = p.MsgType
 PERIOD_US = 56_800
@@ -327,3 +337,62 @@ def test_cli_emulate_firmware_serves_a_model_hand_until_sigterm(elf: Path) -> No
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
+
+
+class ThresholdHand(Hand):
+    """Memoryless pads: 10 N on every finger whose servo was beyond 30 degrees this period."""
+
+    def reset(self, seed: int | None = None) -> Reading:
+        return Reading(0.0, np.zeros(5), np.zeros(5))
+
+    def step(self, servo_deg: npt.ArrayLike) -> Reading:
+        u = np.asarray(servo_deg, dtype=float)
+        return Reading(0.0, read_force(np.where(u > 30.0, 10.0, 0.0)), u)
+
+    def release(self) -> None:
+        pass
+
+
+def test_the_python_emulator_has_the_tick_order_of_the_firmware(elf: Path) -> None:
+    """Same host session through the firmware on simavr and through the Python twin."""
+    script = [0, 60, 60, 0, 0, 60, 60, 60]  # then a RESET while pressed
+    runs = []
+    fw = FirmwareEmulator(ThresholdHand(), elf, speed=0)
+    for port in (fw.port, None):
+        with contextlib.ExitStack() as stack:
+            if port is None:
+                port = stack.enter_context(emulated_port(ThresholdHand()))
+            hand = stack.enter_context(SerialHand(port))
+            hand.limits = SafetyLimits(max_slew_deg_per_s=1e6)
+            readings = [hand.reset()] + [hand.step(np.full(5, float(u))) for u in script]
+            readings.append(hand.reset())  # the last grasp pressed: does tick 0 show it?
+            runs.append(readings)
+    fw.close()
+    firmware, twin = runs
+    force = [r.force_n[0] for r in firmware]
+    # A reading shows the command before the one it answers; tick 0 is of an open hand.
+    assert_allclose(force, [0, 0, 0, 10, 10, 0, 0, 10, 10, 0], atol=0.02)  # 10 N in counts
+    for a, b in zip(firmware, twin, strict=True):
+        assert_array_equal(a.force_n, b.force_n)
+        assert_array_equal(a.servo_deg, b.servo_deg)
+        assert (a.sequence, a.faults) == (b.sequence, b.faults)
+
+
+def test_a_campaign_through_the_firmware_learns(elf: Path, tmp_path: Path) -> None:
+    """spool, one run, iterations 0-3, on the model hand behind the emulated chip."""
+    from graspilc import campaign
+    from graspilc.config import make_config
+    from graspilc.store import Store
+
+    fields = {"objects": ["spool"], "runs": 1, "iterations": 3, "seed": 5}
+    model = campaign.make_hand(make_config({"backend": "lti", **fields}), "spool")
+    # At a real board's pace (speed 1), so that a loaded machine never makes the host late.
+    with FirmwareEmulator(model, elf, speed=1.0) as fw, Store(tmp_path / "fw.sqlite") as db:
+        config = make_config({"backend": "serial", "port": fw.port, **fields})
+        cid = campaign.start(config, db)
+        thumb = campaign.summary(db, cid)["objects"]["spool"]["fingers"]["thumb"]
+    norms = [it["error_norm_mean"] for it in thumb["iterations"]]
+    print(f"delay {thumb['delay_samples']}, fit {thumb['fit_percent']:.0f} %, error norms", norms)
+    assert thumb["delay_samples"] == 2  # the plant's sample and the board's
+    assert [it["failed"] for it in thumb["iterations"]] == [0, 0, 0, 0]
+    assert norms[2] <= 0.5 * norms[0]

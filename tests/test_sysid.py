@@ -4,7 +4,7 @@ import scipy.signal
 from numpy.testing import assert_allclose
 
 from graspilc.errors import DataError, IdentificationError
-from graspilc.sysid import ArxModel, fit_arx, load_csv, trim_to_contact
+from graspilc.sysid import ArxModel, fit_arx, fit_arx_delay, load_csv, trim_to_contact
 
 DT = 0.0568
 TRUE_A = np.array([-1.2, 0.5])  # poles 0.6 ± 0.37j: a stable, underdamped force response
@@ -132,3 +132,24 @@ def test_csv_messages_name_the_file_lines_and_refuse_contradictions(tmp_path):
     binary.write_bytes(b"time_s,servo,force\n\xff\xfe\x00")
     with pytest.raises(DataError, match="not a UTF-8 text file"):
         load_csv(binary)
+
+
+@pytest.mark.parametrize("delay", [1, 2, 3])
+def test_the_input_delay_is_identified_by_fit_despite_a_force_offset(delay):
+    """A staircase that stops rising, as the identification grasp's, plus a force offset."""
+    rng = np.random.default_rng(delay)
+    u = np.concatenate([np.repeat(np.cumsum(rng.uniform(0.3, 1.0, 6)), 5), np.full(100, 4.0)])
+    b = np.concatenate([np.zeros(delay), TRUE_B])
+    y = scipy.signal.lfilter(b, np.concatenate([[1], TRUE_A]), u) + 1.5
+    y += rng.normal(0.0, 0.02, u.size)
+    model, fits = fit_arx_delay(u, y, 2, 2, dt=DT)
+    assert model.nk == delay
+    assert max(fits, key=fits.__getitem__) == delay
+    assert fits[delay] > 95.0
+    assert_allclose(model.num.size + delay, model.den.size)  # P = z^-nk B/A
+
+
+def test_delays_below_one_sample_are_refused():
+    u, y = arx_data(200, 0.01)
+    with pytest.raises(IdentificationError, match="delays of 1 sample or more"):
+        fit_arx_delay(u, y, delays=range(0, 2))

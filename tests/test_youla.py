@@ -159,3 +159,23 @@ def test_reduced_order_must_be_between_one_and_the_order_of_c(paper_design):
     for order in (0, -1, 5):
         with pytest.raises(DesignError, match=r"reduced order in 1\.\.4"):
             reduce_controller(paper_design, order)
+
+
+def test_without_the_inverse_a_nonminimum_phase_plant_is_designed_keeping_its_zero():
+    """What the norm-optimal law needs: T keeps the plant's zero, the loop stays stable."""
+    P = make_tf([0.5, 0.9], [1, -0.9748, 0.3442], DT)  # zero at -1.8
+    T0 = target_from_poles([-3, -3], DT, 1)
+    d = design(P, T0, invert=False)
+    assert_allclose(d.kept_zeros, [-1.8])
+    assert d.internally_stable
+    tn, td, _ = parts(d.T)
+    assert_allclose(np.polyval(tn, 1) / np.polyval(td, 1), 1.0)  # unity DC gain
+    assert relative_degree(d.T) == relative_degree(T0)
+    assert_allclose(np.roots(tn), [-1.8, *np.roots(parts(T0)[0])], atol=1e-9)
+    assert_allclose(freq_response(closed_loop(P, d.C), W), freq_response(d.T, W), atol=1e-8)
+
+
+def test_a_plant_zero_at_one_cannot_hold_a_force():
+    P = make_tf([0.5, -0.5], [1, -0.9748, 0.3442], DT)
+    with pytest.raises(DesignError, match="zero at z = 1.*no static gain"):
+        design(P, target_from_poles([-3, -3], DT, 1), invert=False)

@@ -36,7 +36,7 @@ from graspilc.errors import (
     IdentificationError,
 )
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Hand
-from graspilc.lti import make_tf, parts
+from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.parallel import Pool
 from graspilc.store import DesignRecord, Iteration, ModelRecord, RunState, Store
 
@@ -149,11 +149,15 @@ def make_hand(config: CampaignConfig, object_name: str) -> Hand:
 def identify(
     hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
 ) -> list[ModelRecord | str]:
-    """One identification grasp; an ARX(2, 2, 1) model per finger by RLS, with its log.
+    """One identification grasp; an ARX(2, 2, nk) model per finger by RLS, with its log.
 
     The staircase stops rising at 1.2 times the reference, so the model is fitted
-    around the force the grasps will hold. A finger whose log identifies no model (its
-    servo never moved, its force never changed) gets the reason instead of a model.
+    around the force the grasps will hold. The input delay nk is identified, not assumed
+    (:func:`graspilc.sysid.fit_arx_delay`, 1 to 3 samples by simulation fit): a simulated
+    hand stepped directly has one sample, a real board two (it reads its FSRs before a
+    tick's command acts). The fit of every delay tried is kept as ``simulation_nk<d>``.
+    A finger whose log identifies no model (its servo never moved, its force never
+    changed) gets the reason instead of a model.
     """
     for attempt in range(MAX_FAILED_IN_A_ROW):
         try:  # a damaged identification grasp is repeated, like a damaged learning grasp
@@ -172,7 +176,7 @@ def identify(
     records: list[ModelRecord | str] = []
     for i in range(len(fingers)):
         try:
-            m = sysid.fit_arx(u[i], y[i], 2, 2, 1, hand.period_s, method="rls")
+            m, by_delay = sysid.fit_arx_delay(u[i], y[i], 2, 2, dt=hand.period_s, method="rls")
         except IdentificationError as exc:
             records.append(
                 f"its identification grasp gives no model ({exc}); leave the finger out "
@@ -180,6 +184,7 @@ def identify(
             )
             continue
         fit = {mode: m.fit_percent(u[i], y[i], mode) for mode in ("simulation", "one_step")}
+        fit |= {f"simulation_nk{nk}": f for nk, f in by_delay.items()}
         records.append(ModelRecord(m.num, m.den, m.dt, m.theta, fit, u[i], y[i], contact[i]))
     return records
 
@@ -224,10 +229,18 @@ class FingerPlan:
     """Where the finger waits before closing slowly (degrees); NaN: from open."""
 
 
-def _design(
-    obj: str, finger: str, m: ModelRecord, T: control.TransferFunction
-) -> youla.Design | str:
-    """The design for an identified model, or why it cannot be learned on."""
+def plant_delay(m: ModelRecord) -> int:
+    """Samples of delay of an identified model (its relative degree: the ARX nk)."""
+    return relative_degree(make_tf(m.num, m.den, m.dt))
+
+
+def _design(obj: str, finger: str, m: ModelRecord, config: CampaignConfig) -> youla.Design | str:
+    """The design for an identified model, or why it cannot be learned on.
+
+    The target closed loop has the plant's own delay plus ``config.delay - 1``: with the
+    default ``delay = 1`` that is the paper's target (one sample more than the ZOH's) for
+    a one-sample plant, and one more sample for a plant identified with two.
+    """
     model = (
         f"the identified model P = {np.round(m.num, 4).tolist()} / {np.round(m.den, 4).tolist()}"
     )
@@ -239,8 +252,9 @@ def _design(
             "follow the servo (a finger at its torque limit, slipping or rolling on the "
             "object); leave the finger out of --fingers or lower its --reference-n"
         )
-    try:
-        return youla.design(make_tf(m.num, m.den, m.dt), T)
+    T = youla.target_from_poles(config.poles, m.dt, config.delay + plant_delay(m) - 1)
+    try:  # only the paper's law needs L = 1/T: the others are not blocked by its inverse
+        return youla.design(make_tf(m.num, m.den, m.dt), T, invert=config.law == "paper")
     except DesignError as exc:
         return f"{obj}, {finger}: {model} (simulation fit {fit:.0f} %) gives no design: {exc}"
 
@@ -366,7 +380,6 @@ def plan_object(
     transaction, as the stop reason of each of the finger's runs, and a resume refuses
     the same fingers.
     """
-    T = youla.target_from_poles(config.poles, hand.period_s, config.delay)
     fresh = all(m is None for m in stored.values())
     refused: dict[str, str] = {}
     if fresh:
@@ -386,7 +399,7 @@ def plan_object(
                 refused[f] = reasons.get(f, "").removeprefix(REFUSED)
     designs = {}
     for f, m in models.items():
-        d = _design(obj, f, m, T)
+        d = _design(obj, f, m, config)
         if isinstance(d, str):
             refused[f] = d
         else:
@@ -1006,6 +1019,7 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
         for f, entry in o["fingers"].items():
             m = store.model(cid, name, f)
             entry["fit_percent"] = None if m is None else m.fit.get("simulation")
+            entry["delay_samples"] = None if m is None else plant_delay(m)
         first = next((f for f in info.config["fingers"] if f in o["fingers"]), None)
         o["iterations"] = o["fingers"][first]["iterations"] if first else []
     return {"campaign": cid, "status": info.status, "objects": objects}

@@ -335,10 +335,11 @@ def _fit_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
     theta = model.theta
     if theta.size != 4:
         raise DataError(
-            f"{p.label}: expected an ARX(2, 2, 1) model with 4 parameters, found "
-            f"{theta.size}; the fit figure draws ARX(2, 2, 1) models only"
+            f"{p.label}: expected an ARX(2, 2, nk) model with 4 parameters, found "
+            f"{theta.size}; the fit figure draws ARX(2, 2, nk) models only"
         )
-    arx = ArxModel(na=2, nb=2, nk=1, dt=model.dt, theta=theta)
+    nk = (model.den.size - 1) - (model.num.size - 1)  # the identified input delay
+    arx = ArxModel(na=2, nb=2, nk=nk, dt=model.dt, theta=theta)
     if model.y.size <= arx.lag:
         raise DataError(
             f"{p.label}: expected an identification log of more than {arx.lag} samples, "

@@ -244,6 +244,103 @@ def fit_arx(
     return ArxModel(na, nb, nk, dt, rls.theta.copy(), "rls", history)
 
 
+DELAY_SETTLE_SAMPLES = 12
+"""Delays are scored up to this many samples after the input last moved: a long flat tail,
+which every delay fits alike, would drown the difference between them."""
+
+
+DELAY_LEAD_FRACTION = 0.15
+"""A delay whose first input coefficient is below this fraction of their sum in magnitude is
+too short: the model spends that coefficient on a sample the plant does not answer."""
+
+
+def delay_fit_percent(
+    u: npt.ArrayLike, y: npt.ArrayLike, na: int, nb: int, nk: int, start: int
+) -> tuple[float, float]:
+    """Simulation fit (%) of ARX(na, nb, nk) plus a constant, by batch least squares.
+
+    The constant absorbs a force offset the plain model cannot (a contact position found a
+    little late shifts the whole staircase), which would otherwise bias the comparison of
+    delays. Scored from sample ``start`` on, the same for every delay compared. Also
+    returns ``|b1| / sum |b|``, the weight of the first input coefficient.
+    """
+    us, ys = _as_signal(u, "u"), _as_signal(y, "y")
+    phi, target = regressors(us, ys, na, nb, nk)
+    phi = np.column_stack([phi, np.ones(target.size)])
+    theta = np.linalg.lstsq(phi, target, rcond=None)[0]
+    out = ys.copy()
+    for k in range(max(na, nk + nb - 1), ys.size):
+        past_u = us[k - nk - nb + 1 : k - nk + 1][::-1]
+        out[k] = np.concatenate([-out[k - na : k][::-1], past_u, [1.0]]) @ theta
+    spread = np.linalg.norm(ys[start:] - ys[start:].mean())
+    if spread == 0:
+        raise DataError("the measured force is constant; fit % is undefined")
+    b = np.abs(theta[na : na + nb])
+    lead = float(b[0] / b.sum()) if b.sum() > 0 else 0.0
+    return float(100.0 * (1.0 - np.linalg.norm(ys[start:] - out[start:]) / spread)), lead
+
+
+def fit_arx_delay(
+    u: npt.ArrayLike,
+    y: npt.ArrayLike,
+    na: int = 2,
+    nb: int = 2,
+    delays: range = range(1, 4),
+    dt: float = SAMPLE_PERIOD_S,
+    method: Literal["rls", "batch"] = "rls",
+) -> tuple[ArxModel, dict[int, float]]:
+    """ARX(na, nb, nk) with the input delay nk chosen by simulation fit.
+
+    A model fitted with too short a delay explains a delayed plant by a zero near or
+    outside the unit circle and free-runs badly; one with too long a delay misses the
+    first samples of the response. Each delay is scored by :func:`delay_fit_percent`
+    (with a constant, on a common window that ends :data:`DELAY_SETTLE_SAMPLES` after the
+    input last moved); a delay whose first input coefficient carries less than
+    :data:`DELAY_LEAD_FRACTION` of the input's weight is too short and passed over (as
+    long as a longer one is not); the best of the rest is fitted on the whole log as
+    :func:`fit_arx` does.
+
+    Parameters
+    ----------
+    u, y : array_like
+        Servo position (degrees, relative to contact) and force (N).
+    na, nb : int
+        Model orders.
+    delays : range
+        Input delays to try (samples, >= 1 for a strictly proper model).
+    dt : float
+        Sample period (s).
+    method : {"rls", "batch"}
+        As for :func:`fit_arx`.
+
+    Returns
+    -------
+    model : ArxModel
+        The model with the chosen delay (``model.nk``).
+    fits : dict of int to float
+        Score (%) of every delay tried.
+    """
+    if not delays or min(delays) < 1:
+        raise IdentificationError(f"expected delays of 1 sample or more, found {list(delays)}")
+    models = {nk: fit_arx(u, y, na, nb, nk, dt, method) for nk in delays}  # checks the log
+    start = max(m.lag for m in models.values())
+    us, ys = _as_signal(u, "u"), _as_signal(y, "y")
+    moves = np.flatnonzero(np.diff(us))
+    end = max(moves[-1] + 1 + DELAY_SETTLE_SAMPLES, start + 4 * (na + nb + 1)) if moves.size else 0
+    us, ys = (us[:end], ys[:end]) if 0 < end < us.size else (us, ys)
+    scores = {nk: delay_fit_percent(us, ys, na, nb, nk, start) for nk in delays}
+    fits = {nk: fit for nk, (fit, _) in scores.items()}
+    finite = {nk: f for nk, f in fits.items() if math.isfinite(f)}
+    if not finite:
+        raise IdentificationError(
+            f"no input delay in {list(delays)} gives a model whose simulation stays finite; "
+            "check the log (the force must follow the servo)"
+        )
+    answered = {nk: f for nk, f in finite.items() if scores[nk][1] >= DELAY_LEAD_FRACTION}
+    pool = answered or finite
+    return models[max(pool, key=lambda nk: (pool[nk], -nk))], fits
+
+
 def trim_to_contact(
     u: npt.ArrayLike, y: npt.ArrayLike, threshold_n: float = 0.2
 ) -> tuple[Array, Array, int]:

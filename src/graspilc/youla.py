@@ -91,6 +91,9 @@ class Design:
     margins: Margins
     internal_stability: dict[str, float]
     integral_action: bool
+    kept_zeros: tuple[complex, ...] = ()
+    """Plant zeros on or outside the unit circle that T keeps (``design(invert=False)``);
+    then L = 1/T is unstable and only laws that need no inverse (norm-optimal, P-type) run."""
 
     @property
     def dt(self) -> float:
@@ -203,10 +206,29 @@ def _check_periods(**systems: control.TransferFunction | None) -> float:
     return next(iter(periods.values()))
 
 
+def keep_zeros(tn: Array, td: Array, zeros: npt.NDArray[np.complex128]) -> tuple[Array, Array]:
+    """A target that keeps these plant zeros: ``T (z - z_i)/((1 - z_i) z)`` for each.
+
+    Same DC gain and relative degree; Q = T/P then cancels the zeros instead of
+    inverting them, so the loop is internally stable for a non-minimum-phase plant.
+    """
+    factor = np.real(np.poly(zeros))
+    dc = float(np.polyval(factor, 1.0))
+    if abs(dc) < 1e-9:
+        raise DesignError(
+            f"the plant has a zero at z = 1 ({_fmt(zeros)}): it has no static gain, so no "
+            "loop can hold a force with it; identify the finger again"
+        )
+    num = np.asarray(np.polymul(tn, factor) / dc, dtype=float)
+    return num, np.concatenate([td, np.zeros(zeros.size)])
+
+
 def design(
     P: control.TransferFunction,
     T: control.TransferFunction,
     Co: control.TransferFunction | None = None,
+    *,
+    invert: bool = True,
 ) -> Design:
     """Design Q, C and L from plant P and target closed loop T, around baseline Co.
 
@@ -218,6 +240,11 @@ def design(
         Target closed loop from reference (N) to force (N); same sample period.
     Co : control.TransferFunction, optional
         Baseline stabilizing controller; 0 (the default) only for a stable plant.
+    invert : bool
+        The paper's learning filter L = 1/T is needed (its law). False for the laws that
+        use T only as a model (norm-optimal, P-type, none): plant zeros on or outside the
+        unit circle are then kept in T (:func:`keep_zeros`) instead of refused, and so
+        are T's own, and L is left unstable (``Design.kept_zeros`` says so).
 
     Raises
     ------
@@ -243,7 +270,7 @@ def design(
             "choose continuous poles in the left half plane (e.g. --poles=-3,-3)"
         )
     bad_tz = outside_unit_circle(tn, UNIT_CIRCLE_MARGIN)
-    if bad_tz.size:
+    if bad_tz.size and invert:
         raise DesignError(
             f"the target closed loop has a zero on or outside the unit circle at z = "
             f"{_fmt(bad_tz)} (a sampling zero of its discretization): L = 1/T would be "
@@ -251,7 +278,10 @@ def design(
             "learning law (--law norm-optimal)"
         )
     nmp = outside_unit_circle(pn, UNIT_CIRCLE_MARGIN)
-    if nmp.size:
+    if nmp.size and not invert:
+        tn, td = keep_zeros(tn, td, nmp)
+        T = make_tf(tn, td, dt)
+    elif nmp.size:
         raise DesignError(
             f"the plant has a zero on or outside the unit circle at z = {_fmt(nmp)}: "
             "L = 1/T would need T to keep that zero and then L is unstable; "
@@ -314,6 +344,7 @@ def design(
         margins=margins(P, C),
         internal_stability=stab,
         integral_action=integral,
+        kept_zeros=tuple(complex(z) for z in nmp) if not invert else (),
     )
 
 

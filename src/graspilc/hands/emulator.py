@@ -6,11 +6,17 @@ on a pseudo-terminal so :class:`graspilc.hands.serial.SerialHand` talks to it ex
 the real board.
 
 Pacing is *lockstep*: the emulated sample clock ticks when a COMMAND (or RESET) arrives,
-not on wall time. RESET runs ``hand.reset()``, each COMMAND runs one ``hand.step()`` with
-the positions the board logic applied, RELEASE runs ``hand.release()``, and the telemetry
-carries the backend's forces as ADC counts (:func:`graspilc.hands.fsr.force_to_counts`).
-So a run through the emulator is the same run as on the backend directly, as fast as the
-backend computes, whatever the load of the machine. The board's watchdog runs on wall
+not on wall time. RESET runs ``hand.reset()`` (the hand held open and the object placed:
+what the board's settle time after RESET stands for), each COMMAND runs one ``hand.step()``
+with the positions the board logic applied, RELEASE runs ``hand.release()``, and the
+telemetry carries the backend's forces as ADC counts
+(:func:`graspilc.hands.fsr.force_to_counts`). The tick order is the board's: at a tick the
+FSRs are read *before* the command takes effect, so the telemetry answering COMMAND u_k
+carries the backend's reading of the step before (the forces u_(k-1) produced; the reset's
+reading for the first command) together with the positions u_k was applied at. A run
+through the emulator is therefore the run on the backend with one more sample of delay,
+exactly (``tests/test_campaign_serial.py``), as fast as the backend computes, whatever the
+load of the machine. The board's watchdog runs on wall
 time here (there is no clock tick without commands): armed and without a command for
 ``watchdog_s``, the emulator latches the fault and releases the backend.
 
@@ -27,7 +33,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import TracebackType
 
 import numpy as np
@@ -35,7 +41,7 @@ import numpy.typing as npt
 
 from graspilc.errors import DataError, HandError, ProtocolError
 from graspilc.hands import protocol as p
-from graspilc.hands.base import Fault, Hand
+from graspilc.hands.base import Fault, Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
 
 M = p.MsgType
@@ -223,21 +229,17 @@ class BoardLogic:
         counts: npt.ArrayLike,
         extra_faults: int = 0,
         servo_deg: npt.ArrayLike | None = None,
-        tick: int | None = None,
     ) -> None:
         """Send the telemetry frame of this tick and advance the tick counter.
 
-        Emulator only: ``extra_faults`` carries the backend's fault flags, ``servo_deg``
-        its servo positions (degrees; they become the positions the reflex holds) and
-        ``tick`` its sample counter.
+        Emulator only: ``extra_faults`` carries the backend's fault flags and ``servo_deg``
+        its servo positions (degrees; they become the positions the reflex holds).
         """
         if servo_deg is not None:
             servo = [float(v) for v in np.asarray(servo_deg, dtype=float)]
             self.applied = np.array([p.f64_to_cdeg(v) or 0 for v in servo], dtype=np.int64)
         else:
             servo = [int(v) / p.CENTIDEG_PER_DEG for v in self.applied]
-        if tick is not None:
-            self.tick_count = tick
         # FORCE_LIMIT flags the forces reported here, as the host's force_n > limit would.
         over = np.asarray(counts, dtype=np.int64) >= self.config[2]
         mask = int(np.sum(over.astype(np.int64) << np.arange(p.N_FINGERS)))
@@ -274,6 +276,57 @@ class BoardLogic:
         self.target_cdeg = np.full(p.N_FINGERS, self.open_cdeg, dtype=np.int64)
         self.target_deg = self.target_cdeg / p.CENTIDEG_PER_DEG
         self.applied = self.target_cdeg.copy()
+
+
+class BoardTiming(Hand):
+    """A backend as a host sees it through the board: each reading one tick late.
+
+    The board reads its FSRs before a tick's command takes effect, so the reading that
+    answers ``step(u_k)`` is the backend's reading of ``step(u_(k-1))`` (of the reset for
+    the first step), with the positions ``u_k`` was applied at and the board's tick as
+    sequence and time stamp. A run through :class:`Emulator` equals a run on this wrapper,
+    bit for bit; the sample of delay it adds is the one a real board has.
+
+    Parameters
+    ----------
+    hand : Hand
+        The backend.
+    """
+
+    def __init__(self, hand: Hand) -> None:
+        self.hand = hand
+        self.period_s = hand.period_s
+        self.limits = hand.limits
+        self.n_fingers = hand.n_fingers
+        self._last: Reading | None = None
+        self._tick = 0
+
+    def reset(self, seed: int | None = None) -> Reading:
+        """Reset the backend; its reading is tick 0 (and what the first step shows)."""
+        self._last = self.hand.reset() if seed is None else self.hand.reset(seed=seed)
+        self._tick = 0
+        return replace(self._last, time_s=0.0, sequence=0)
+
+    def step(self, servo_deg: npt.ArrayLike) -> Reading:
+        """Step the backend; return the reading it gave one step earlier."""
+        if self._last is None:
+            raise HandError("expected reset() before step(), found none; call hand.reset()")
+        shown, self._last = self._last, self.hand.step(servo_deg)
+        self._tick += 1
+        return replace(
+            shown,
+            time_s=self._tick * self.period_s,
+            servo_deg=self._last.servo_deg,
+            sequence=self._tick,
+        )
+
+    def release(self) -> None:
+        """Release the backend."""
+        self.hand.release()
+
+    def close(self) -> None:
+        """Close the backend."""
+        self.hand.close()
 
 
 @dataclass(frozen=True)
@@ -357,7 +410,8 @@ class Emulator:
         self._rng = np.random.default_rng(seed)
         self._outbox: list[tuple[bytes, p.MsgType]] = []
         self._board = BoardLogic(self._write)
-        self._counts = np.zeros(p.N_FINGERS, dtype=np.int64)
+        self._counts = np.zeros(p.N_FINGERS, dtype=np.int64)  # what the next tick reads
+        self._faults = 0  # the backend's flags of those counts
         self._ready = False  # the backend has been reset at least once
         self._telemetry_sent = 0
         self._connected = True
@@ -436,12 +490,14 @@ class Emulator:
             reading = self.hand.reset() if seed is None else self.hand.reset(seed=seed)
             self._ready = True
             self._counts = force_to_counts(reading.force_n, self.spec)
+            self._faults = int(reading.faults)
             while board.settle:  # the board holds the hand open; the backend's reset is that
                 board.tick(self._counts)
             board.apply(self._counts)  # tick 0: open, reflex on the placed object
             self._record(reading.servo_deg)
-            board.report(self._counts, int(reading.faults), reading.servo_deg, reading.sequence)
+            board.report(self._counts, self._faults, reading.servo_deg)
         elif accepted is M.COMMAND:
+            # The tick: the FSRs (the backend's last reading) are read, then u_k applies.
             applied = board.apply(self._counts)
             if not self._ready:  # no backend state before the first reset: report only
                 self._record(applied / p.CENTIDEG_PER_DEG)
@@ -453,8 +509,9 @@ class Emulator:
             command = np.where(untouched, board.target_deg, applied / p.CENTIDEG_PER_DEG)
             reading = self.hand.step(command)
             self._record(command)
-            self._counts = force_to_counts(reading.force_n, self.spec)
-            board.report(self._counts, int(reading.faults), reading.servo_deg, reading.sequence)
+            board.report(self._counts, self._faults, reading.servo_deg)
+            self._counts = force_to_counts(reading.force_n, self.spec)  # for the next tick
+            self._faults = int(reading.faults)
         elif accepted is M.RELEASE:
             self._release()
 
