@@ -297,6 +297,9 @@ static void reset_hook(avr_t *avr) {
 
 /* The WDR of every loop() walks the module list until the watchdog answers: put it first. */
 static void watchdog_first(avr_t *avr) {
+#ifdef NO_SPEED_FIXES /* benchmarks/bench_simavr.py measures the harness without its fixes */
+  return;
+#endif
   avr_io_t **link = &avr->io_port;
   while (*link && strcmp((*link)->kind, "watchdog") != 0) link = &(*link)->next;
   if (!*link || *link == avr->io_port) return;
@@ -352,9 +355,7 @@ int main(int argc, char **argv) {
   avr->log = LOG_ERROR;
   avr_load_firmware(avr, &fw);
   avr->vcc = avr->avcc = avr->aref = 5000;
-#ifndef NO_SPEED_FIXES
   watchdog_first(avr);
-#endif
 
   struct termios tio;
   int slave;

@@ -162,6 +162,8 @@ class Chip:
         Firmware to run; default: built from ``firmware/`` (``make -C firmware``).
     speed : float
         Firmware clock against real time (1: a real board's; 0: as fast as simavr can).
+    harness : path, optional
+        The harness executable; default: built from ``firmware/simavr``.
 
     Attributes
     ----------
@@ -174,7 +176,13 @@ class Chip:
         (open, closed) and ``hang`` the harness reported, in order.
     """
 
-    def __init__(self, sample: Sampler, elf: str | Path | None = None, speed: float = 1.0):
+    def __init__(
+        self,
+        sample: Sampler,
+        elf: str | Path | None = None,
+        speed: float = 1.0,
+        harness: str | Path | None = None,
+    ):
         if speed < 0:
             raise HandError(f"expected a speed >= 0 (0: unpaced), found {speed}")
         self.elf = Path(elf) if elf is not None else build_firmware()
@@ -193,7 +201,7 @@ class Chip:
         # A file, not a pipe: a pipe nobody reads could fill and stall the chip; closed by close().
         self._stderr = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115
         self._proc = subprocess.Popen(
-            [str(build_harness()), "--speed", repr(float(speed)), str(self.elf)],
+            [str(harness or build_harness()), "--speed", repr(float(speed)), str(self.elf)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
