@@ -87,7 +87,7 @@ class Plan:
     filter_steps: int
     tune_runs: int
     tune_iterations: int
-    paper_grid: tuple[tuple[float, float | None], ...]
+    paper_grid: tuple[tuple[float, float | str | None], ...]
     ptype_grid: tuple[float, ...]
     normopt_grid: tuple[tuple[float, float], ...]
     eval_runs: int
@@ -97,6 +97,8 @@ class Plan:
     robust_radii: tuple[float, ...]
     robust_iterations: int
     robust_settings: tuple[tuple[float, float | None], ...]
+    floor_runs: int = 10
+    floor_replays: int = 10
 
 
 FULL = Plan(
@@ -109,7 +111,7 @@ FULL = Plan(
     filter_steps=100_000,
     tune_runs=3,
     tune_iterations=6,
-    paper_grid=tuple((g, c) for g in (0.25, 0.5, 1.0) for c in (1.0, 2.0, 4.0)),
+    paper_grid=((1.0, "auto"), *((g, c) for g in (0.25, 0.5, 1.0) for c in (1.0, 2.0, 4.0))),
     ptype_grid=(0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0),
     normopt_grid=tuple((lam, rho) for lam in (1e-3, 1e-2, 1e-1) for rho in (0.0, 1e-2, 1e-1)),
     eval_runs=10,
@@ -130,7 +132,7 @@ QUICK = Plan(
     filter_steps=10_000,
     tune_runs=1,
     tune_iterations=3,
-    paper_grid=((0.5, 2.0), (1.0, 2.0)),
+    paper_grid=((1.0, "auto"), (1.0, 2.0)),
     ptype_grid=(0.5, 1.0),
     normopt_grid=((1e-3, 0.0), (1e-2, 0.0)),
     eval_runs=2,
@@ -140,6 +142,8 @@ QUICK = Plan(
     robust_radii=(0.45, 0.5867, 0.75),
     robust_iterations=6,
     robust_settings=((1.0, 2.0), (0.5, 2.0), (1.0, None)),
+    floor_runs=2,
+    floor_replays=3,
 )
 
 
@@ -582,15 +586,21 @@ def tuning_score(result: dict[str, Any]) -> tuple[float, int]:
     scores, failed = [], 0
     for o in result["objects"].values():
         m = np.asarray(o["mean"], dtype=float)
+        if m.size == 0:  # the finger was refused on this object (its model fit too poorly)
+            failed += 1000
+            continue
         scores.append(float(np.mean(m[2:7]) / m[0]))
         failed += int(sum(o["failed"]))
-    return float(np.mean(scores)), failed
+    return (float(np.mean(scores)) if scores else float("nan")), failed
 
 
 def tune(plan: Plan) -> dict[str, Any]:
     """A grid per law on all three objects with separate seeds; the best mean score wins."""
     grids: dict[str, list[dict[str, Any]]] = {
-        "paper": [{"gain": g, "cutoff_hz": c} for g, c in plan.paper_grid],
+        # "auto": D and the gain schedule designed from each identified model; a fixed
+        # cutoff keeps a constant gain (the law before the design existed)
+        "paper": [{"gain": g, "cutoff_hz": c} | ({} if c == "auto" else {"decay_from": None})
+                  for g, c in plan.paper_grid],
         "p-type": [{"ptype_gain": k} for k in plan.ptype_grid],
         "norm-optimal": [{"step_weight": lam, "input_weight": rho}
                          for lam, rho in plan.normopt_grid],
@@ -658,6 +668,58 @@ def section_learning(plan: Plan) -> dict[str, Any]:
         "laws": laws,
         "section_wall_s": time.perf_counter() - t0,
     }
+
+
+# --------------------------------------------------------------------------- section 4
+
+
+def section_floor(plan: Plan, learning: dict[str, Any]) -> dict[str, Any]:
+    """Section 4: the achievable floor where the learning is measured, before and after.
+
+    "after": the default campaign (servo frames restarted at every tick with the pulse
+    dither, D and gain schedule designed from the model); "before": the previous firmware
+    (free-running 20 ms frames, no dither) and the previous fixed law (γ = 1, D 2 Hz).
+    For each, run 0's last feedforward is replayed ``floor_replays`` times per object
+    (:func:`graspilc.floor.campaign_floor`); each law of section 2 is judged against the
+    "after" floor.
+    """
+    from graspilc.floor import campaign_floor
+
+    t0 = time.perf_counter()
+
+    def old_board(config: CampaignConfig, obj: str) -> MujocoHand:
+        return MujocoHand(obj, seed=config.seed, dither_deg=0.0, frame_sync=False)
+
+    cases = {
+        "after": (CampaignConfig(runs=plan.floor_runs, divergence_growth=NO_GUARD), None),
+        "before": (
+            CampaignConfig(runs=plan.floor_runs, divergence_growth=NO_GUARD, cutoff_hz=2.0,
+                           decay_from=None),
+            old_board,
+        ),
+    }
+    out: dict[str, Any] = {"replays": plan.floor_replays, "runs": plan.floor_runs,
+                           "converged_definition": "mean of the per-iteration means, "
+                                                   "iterations 3-6", "cases": {}}
+    for name, (config, factory) in cases.items():
+        with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "c.sqlite") as store:
+            cid = campaign.start(config, store, hand_factory=factory or campaign.make_hand)
+            summary = campaign.summary(store, cid)
+            objects = {}
+            for obj in config.objects:
+                fl = campaign_floor(store, cid, obj, plan.floor_replays, 0,
+                                    factory or campaign.make_hand)["fingers"]["thumb"]
+                means = [i["error_norm_mean"] for i in summary["objects"][obj]["iterations"]]
+                objects[obj] = fl | {"mean": means, "first_over_initial": means[1] / means[0]}
+        out["cases"][name] = {"objects": objects}
+    floors = {o: v["floor_n"] for o, v in out["cases"]["after"]["objects"].items()}
+    out["laws_over_floor"] = {
+        law: {o: float(np.mean(v["mean"][3:7])) / floors[o]
+              for o, v in res["objects"].items() if o in floors}
+        for law, res in learning["laws"].items()
+    }
+    out["section_wall_s"] = time.perf_counter() - t0
+    return out
 
 
 # --------------------------------------------------------------------------- section 3
@@ -982,7 +1044,8 @@ def markdown(results: dict[str, Any]) -> str:
                  f"{st['wall_s']:.2f} s |")
     lat = sp["latency"]
     so = c["stored_summary"]["objects"]
-    lines += ["", f"The default campaign as stored (paper law, γ = 1, D 2 Hz, guard on; "
+    lines += ["", f"The default campaign as stored (paper law, γ = 1, D and gain schedule "
+              f"designed from the model, guard on; "
               f"{c['runs_stopped_early']} run(s) stopped early by the guard): mean error norm "
               "per iteration (runs) "
               + "; ".join(f"{o}: " + ", ".join(f"{fmt(i['error_norm_mean'])} ({i['runs']})"
@@ -1084,7 +1147,37 @@ def markdown(results: dict[str, Any]) -> str:
                      f"{g['spectral_radius_below_1_disagrees_with_final_below_initial']} |")
     lines += ["", "Figures: `figures/speed.png`, `figures/learning.png`, "
               "`figures/robustness.png`."]
+    lines += floor_markdown(results["floor"])
     return "\n".join(lines) + "\n"
+
+
+def floor_markdown(fl: dict[str, Any]) -> list[str]:
+    """Section 4's tables."""
+    lines = ["", "### 4. Achievable floor, before and after", "",
+             f"Run 0's last feedforward replayed {fl['replays']} times per object on the "
+             f"MuJoCo hand ({fl['runs']} learning runs; converged = {fl['converged_definition']})."
+             " F: grasp-to-grasp part; |ē|: the repeatable error; start: |ē| over the "
+             "2 unreachable samples; floor = sqrt(start² + F²).", "",
+             "| case | object | F (N) | |ē| (N) | start (N) | floor (N) | it 0 | it 1 / it 0 | "
+             "converged (N) | converged / floor |", "|---|---|---|---|---|---|---|---|---|---|"]
+    label = {"before": "before (free frames, no dither; γ = 1, D 2 Hz)",
+             "after": "after (synchronised frames + dither; designed D and γ)"}
+    for case in ("before", "after"):
+        for obj, v in fl["cases"][case]["objects"].items():
+            conv = float(np.mean(v["mean"][3:7]))
+            lines.append(
+                f"| {label[case]} | {obj} | {fmt(v['grasp_to_grasp_n'])} | "
+                f"{fmt(v['mean_error_norm_n'])} | {fmt(v['unreachable_n'])} | "
+                f"{fmt(v['floor_n'])} | {fmt(v['mean'][0])} | {fmt(v['first_over_initial'])} | "
+                f"{fmt(conv)} | {fmt(conv / v['floor_n'])} |")
+    lines += ["", "Each law of section 2 (its tuned setting, on the new board) against the "
+              "\"after\" floor: converged (iterations 3-6) / floor.", "",
+              "| law | " + " | ".join(fl["cases"]["after"]["objects"]) + " |",
+              "|---|" + "---|" * len(fl["cases"]["after"]["objects"])]
+    for law, per in fl["laws_over_floor"].items():
+        lines.append(f"| {law} | " + " | ".join(fmt(per.get(o, float('nan')))
+                                                for o in fl["cases"]["after"]["objects"]) + " |")
+    return lines
 
 
 def write_markdown(out: Path, text: str) -> Path:
@@ -1157,7 +1250,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  done in {results['learning']['section_wall_s']:.0f} s; section 3: robustness",
           flush=True)
     results["robustness"] = section_robustness(plan)
-    print(f"  done in {results['robustness']['section_wall_s']:.0f} s", flush=True)
+    print(f"  done in {results['robustness']['section_wall_s']:.0f} s; section 4: floor",
+          flush=True)
+    results["floor"] = section_floor(plan, results["learning"])
+    print(f"  done in {results['floor']['section_wall_s']:.0f} s", flush=True)
     results["maxrss_mib_end"] = maxrss_mib()
     results["total_wall_s"] = time.perf_counter() - t0
     results = finite(results)

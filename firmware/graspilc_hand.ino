@@ -30,6 +30,13 @@ uint16_t edge;         // Timer1 count of the next edge
 uint16_t frame_start;  // Timer1 count at which the thumb's pulse of this frame rises
 volatile uint8_t* servo_port[gp::N_FINGERS];
 uint8_t servo_mask[gp::N_FINGERS];
+// Frames restart at every sample tick (20, 20 and 16.8 ms in a 56.8 ms period), so a
+// command takes effect at the same point of every period, and the dither's sign (+, -, +,
+// pins.h) restarts with them: the servo's response does not depend on a free-running
+// frame phase that differs from grasp to grasp.
+const uint16_t SYNC_LEAD_COUNTS = 100;  // 50 us from the tick to the new frame
+volatile uint8_t frame_in_tick = 0;
+volatile bool sync_pending = false;
 
 void write_servos() {
   const int16_t* cdeg = board.servo_cdeg();
@@ -69,14 +76,40 @@ ISR(TIMER1_COMPA_vect) {
   *rise_port |= rise_mask;
   if (next < gp::N_FINGERS) {
     channel = next;
-    edge = at + pulse_counts[next];
-  } else {  // rest of the 20 ms frame, then the thumb again
+    const uint16_t d = DITHER_COUNTS[next];
+    edge = at + ((frame_in_tick & 1) ? pulse_counts[next] - d : pulse_counts[next] + d);
+  } else {  // rest of the 20 ms frame (or a new frame now, for a tick that came meanwhile)
     channel = -1;
-    frame_start += FRAME_COUNTS;
+    if (sync_pending) {
+      sync_pending = false;
+      frame_in_tick = 0;
+      frame_start = at + SYNC_LEAD_COUNTS;
+    } else {
+      ++frame_in_tick;
+      frame_start += FRAME_COUNTS;
+    }
     edge = frame_start;
   }
   OCR1A = edge - EARLY_COUNTS;
 }
+
+namespace {
+
+// Start a new servo frame now (called at every sample tick, after its command is written).
+void sync_frames() {
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+    if (channel < 0) {  // between frames: the next one starts now
+      frame_in_tick = 0;
+      frame_start = TCNT1 + SYNC_LEAD_COUNTS;
+      edge = frame_start;
+      OCR1A = edge - EARLY_COUNTS;
+    } else {  // pulses in flight: the ISR starts the new frame after the last one
+      sync_pending = true;
+    }
+  }
+}
+
+}  // namespace
 
 // A watchdog reset leaves the watchdog running with its shortest timeout; stop it before
 // the C runtime starts, or the board resets forever (avr-libc FAQ, <avr/wdt.h>). The reset
@@ -114,6 +147,8 @@ void loop() {
       counts[i] = (uint16_t)analogRead(FSR_PINS[i]);
     }
     board.tick(counts);
+    if (board.take_servo_change()) write_servos();
+    sync_frames();
   }
   if (board.take_servo_change()) write_servos();
 }

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-import control
+import os
+
+# One BLAS thread: the lifted analyses multiply many small (N x N) matrices, which a
+# multi-threaded BLAS slows down several-fold on a shared 2-core machine.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import control  # noqa: E402
 import pytest
 
 from graspilc.lti import make_tf

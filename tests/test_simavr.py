@@ -132,10 +132,13 @@ def test_tick_order_adc_first_then_the_command_then_its_pulses(elf: Path) -> Non
     for k, (u, n) in enumerate(zip(commands, ticks, strict=True)):
         want = CAL.intended_us(np.round(u * 100))
         previous = CAL.intended_us(np.round(commands[k - 1] * 100)) if k else CAL.min_us
-        # At its own tick the pins still carry the previous command ...
-        assert_allclose(pins.ticks[n].width_us, previous, atol=2.0)
-        # ... and by the next tick's reading they carry this one (from the next 20 ms frame).
-        assert_allclose(pins.ticks[n + 1].width_us, want, atol=2.0)
+        # At its own tick the pins still carry the previous command (the last frame of a
+        # period carries +dither) ...
+        assert_allclose(pins.ticks[n].width_us, previous + CAL.dither_us, atol=2.0)
+        # ... and by the next tick's reading they carry this one (from the frame the tick
+        # starts): every frame of the period, +, -, + the dither.
+        assert_allclose(pins.ticks[n + 1].width_us, want + CAL.dither_us, atol=2.0)
+        assert_allclose(pins.ticks[n + 1].shortest_us, want - CAL.dither_us, atol=2.0)
         assert_allclose(readings[k].servo_deg, u)
 
 
@@ -155,11 +158,34 @@ def test_every_servo_pulse_is_within_2_us_of_pins_h(elf: Path) -> None:
             hand.step(u)
             want = CAL.intended_us(np.round(reading.servo_deg * 100))
             for t in pins.ticks[n:]:
-                errors += [t.shortest_us - want, t.longest_us - want]
+                errors += [t.shortest_us - (want - CAL.dither_us)]
+                errors += [t.longest_us - (want + CAL.dither_us)]
                 assert t.pulses >= 10
     err = np.array(errors)
     print(f"pulse width error {err.min():+.3f} .. {err.max():+.3f} us")
     assert np.all(np.abs(err) <= 2.0)
+
+
+def test_servo_frames_restart_at_every_tick_with_the_dither(elf: Path) -> None:
+    """Three frames per 56.8 ms tick (15 pulses), never the 2-3 of free-running 20 ms
+    frames, so a command always takes effect at the same point of the period; each
+    finger's pulses alternate the dither around the command."""
+    pins = Pins()
+    u = np.array([40.0, 30.0, 20.0, 50.0, 60.0])
+    with Chip(pins, elf, speed=0) as chip, SerialHand(chip.port) as hand:
+        hand.limits = hand.limits.__class__(max_slew_deg_per_s=1e6)
+        hand.reset()
+        for _ in range(3):
+            hand.step(u)
+        n = len(pins.ticks)
+        for _ in range(12):
+            hand.step(u)
+        assert chip.wait(lambda: len(pins.ticks) > n + 12, 5.0)
+    want = CAL.intended_us(np.round(u * 100))
+    for t in pins.ticks[n : n + 12]:
+        assert t.pulses == 15
+        assert_allclose(t.longest_us - t.shortest_us, 2 * CAL.dither_us, atol=1.0)
+        assert_allclose(0.5 * (t.longest_us + t.shortest_us), want, atol=1.0)
 
 
 def test_command_watchdog_opens_the_hand_and_latches(numbered) -> None:
@@ -170,9 +196,9 @@ def test_command_watchdog_opens_the_hand_and_latches(numbered) -> None:
         n = index_of(closed.force_n)
         assert chip.wait(lambda: len(pins.ticks) > n + 6, 5.0)
         want_closed = CAL.intended_us(np.full(5, 3000))
-        assert_allclose(pins.ticks[n + 1].width_us, want_closed, atol=2.0)
+        assert_allclose(pins.ticks[n + 1].width_us, want_closed + CAL.dither_us, atol=2.0)
         # Three periods without a command: the hand is open by the next tick's pulses.
-        assert_allclose(pins.ticks[n + 5].width_us, CAL.min_us, atol=2.0)
+        assert_allclose(pins.ticks[n + 5].width_us, CAL.min_us + CAL.dither_us, atol=2.0)
         late = hand.step(np.full(5, 30.0))
         assert Fault.WATCHDOG in late.faults
         assert_allclose(late.servo_deg, 0.0)  # latched: the command did not move the hand
@@ -194,7 +220,7 @@ def test_the_avr_watchdog_resets_a_hung_chip_which_boots_open(numbered) -> None:
         assert_allclose(hand.step(np.full(5, 30.0)).servo_deg, 0.0)
         n = len(pins.ticks)
         assert chip.wait(lambda: len(pins.ticks) > n + 2, 5.0)
-        assert_allclose(pins.ticks[-1].width_us, CAL.min_us, atol=2.0)
+        assert_allclose(pins.ticks[-1].width_us, CAL.min_us + CAL.dither_us, atol=2.0)
         # The next trial configures the board again before arming it.
         again = hand.reset()
         assert (again.sequence, again.faults) == (0, Fault.NONE)
@@ -258,7 +284,7 @@ def test_force_reflex_on_the_chip_lets_a_finger_open_but_not_close(elf: Path) ->
     assert_array_equal(counts, [839, 840, 900, 0, 1023])
     assert_allclose(t[9:], [60.0, 50.0, 40.0, 60.0, 50.0])
     want = CAL.intended_us(np.array([6000, 5000, 4000, 6000, 5000]))
-    assert_allclose(pins.ticks[-1].width_us, want, atol=2.0)
+    assert_allclose(pins.ticks[-1].width_us, want + CAL.dither_us, atol=2.0)
 
 
 def test_damaged_frames_never_hang_the_board_nor_act(elf: Path) -> None:

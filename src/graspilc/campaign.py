@@ -26,7 +26,7 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import ilc, loop, sysid, youla
+from graspilc import ilc, loop, sysid, tuning, youla
 from graspilc.config import CampaignConfig
 from graspilc.errors import (
     ConfigError,
@@ -189,15 +189,34 @@ def identify(
     return records
 
 
+def law_settings(
+    config: CampaignConfig, learning: Mapping[str, Any] | None
+) -> tuple[float | None, int | None]:
+    """D's cutoff (Hz, None: no D) and the first decaying update (None: constant γ) of the
+    paper's law: the configuration's, or the stored learning design's where it says auto."""
+    choice = (learning or {}).get("choice", {})
+    cutoff = config.cutoff_hz if config.cutoff_hz != "auto" else choice.get("cutoff_hz")
+    decay = config.decay_from if config.decay_from != "auto" else choice.get("decay_from")
+    return cutoff, decay
+
+
 def make_law(
-    config: CampaignConfig, L: control.TransferFunction, T: control.TransferFunction
+    config: CampaignConfig,
+    L: control.TransferFunction,
+    T: control.TransferFunction,
+    learning: Mapping[str, Any] | None = None,
 ) -> ilc.Law:
-    """The learning law the configuration names, for one finger's L and T."""
-    D = (
-        None
-        if config.cutoff_hz is None
-        else ilc.lowpass(config.cutoff_hz, config.filter_order, float(L.dt))
-    )
+    """The learning law the configuration names, for one finger's L and T.
+
+    ``learning`` is the finger's stored learning design (:func:`learning_design`); its
+    choice fills the settings the configuration leaves to the design ("auto"). Without
+    it an "auto" setting means no D and a constant gain (used to check a configuration
+    before anything is identified).
+    """
+    cutoff, decay = law_settings(config, learning)
+    D = None if cutoff is None else ilc.lowpass(float(cutoff), config.filter_order, float(L.dt))
+    if config.law == "paper":
+        return ilc.LearningLaw(L, D, config.gain, decay_from=decay)
     return ilc.make_law(
         config.law,
         L,
@@ -210,11 +229,47 @@ def make_law(
     )
 
 
-def next_feedforward(law: ilc.Law, guard: ilc.DivergenceGuard, uf: Array, error: Array) -> Array:
-    """The law's update, or the best feedforward seen once the guard has tripped."""
+def learning_design(
+    config: CampaignConfig, model: ModelRecord, d: youla.Design, reference: Array
+) -> dict[str, Any] | None:
+    """The design step of the paper's law: D and the gain schedule from the model.
+
+    Uses the identified model, its parameter covariance and residual noise from the
+    identification log (:func:`graspilc.tuning.fit_uncertainty`), judged over the
+    iterations 3-6 (:data:`graspilc.tuning.DESIGN_ITERATIONS`); settings the
+    configuration gives are kept and only predicted. None for the other laws.
+    """
+    if config.law != "paper":
+        return None
+
+    # the campaign's ARX(2, 2, nk): nk is the plant's relative degree
+    unc, sigma = tuning.fit_uncertainty(
+        model.u, model.y, model.theta, 2, relative_degree(d.P), d.dt, d.T
+    )
+    ld = tuning.design_learning(
+        d.P,
+        d.C,
+        d.L,
+        reference,
+        noise_std_n=sigma,
+        uncertainty=unc,
+        iterations=tuning.DESIGN_ITERATIONS,  # not the plan's K: learning on another
+        gain=config.gain,  # day (resume --iterations) must use the law it started with
+        order=config.filter_order,
+        cutoff_hz=config.cutoff_hz,
+        decay_from=config.decay_from,
+    )
+    return ld.as_dict()
+
+
+def next_feedforward(
+    law: ilc.Law, guard: ilc.DivergenceGuard, uf: Array, error: Array, iteration: int = 0
+) -> Array:
+    """The law's update after trial ``iteration``, or the best feedforward once the guard
+    has tripped."""
     if guard.tripped and guard.best_feedforward is not None:
         return guard.best_feedforward.copy()
-    return law.update(uf, error)
+    return law.update(uf, error, iteration)
 
 
 @dataclass
@@ -409,7 +464,17 @@ def plan_object(
         sink.save_models(obj, models, why, config.runs)
     plans = []
     for f, d in designs.items():
+        # deterministic from the stored model, so a resume designs the same law again
+        r_f = loop.force_reference(
+            reference_n(config, obj, f),
+            config.samples,
+            hand.period_s,
+            config.rise_s,
+            config.contact_threshold_n,
+        )
+        learning = learning_design(config, models[f], d, r_f)
         if not designed[f]:
+            checks = d.as_dict()["checks"] | ({} if learning is None else {"learning": learning})
             sink.save_design(
                 obj,
                 f,
@@ -419,12 +484,13 @@ def plan_object(
                     parts(d.L)[:2],
                     parts(d.T)[:2],
                     d.dt,
-                    d.as_dict()["checks"],
+                    checks,
                 ),
             )
         contact = models[f].contact_deg
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
-        plans.append(FingerPlan(f, FINGERS.index(f), d, make_law(config, d.L, d.T), pregrasp))
+        law = make_law(config, d.L, d.T, learning)
+        plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp))
     r = np.array(
         [
             loop.force_reference(
@@ -473,7 +539,9 @@ def learn(
             norms[i] = list(guard_state.pop("norms", []))
             guards[i] = ilc.DivergenceGuard.from_dict(guard_state)
             if s.feedforward is not None and s.error is not None:
-                uf[i] = next_feedforward(plans[i].law, guards[i], s.feedforward, s.error)
+                uf[i] = next_feedforward(
+                    plans[i].law, guards[i], s.feedforward, s.error, s.memory_iteration or 0
+                )
         start_at = states[0].last_iteration + 1
         memory = states[0].memory_iteration
         failed_in_a_row = start_at - (memory + 1 if memory is not None else 0)
@@ -528,7 +596,7 @@ def learn(
         if log.ok:
             failed_in_a_row = 0
             for i, p in enumerate(plans):
-                uf[i] = next_feedforward(p.law, guards[i], uf[i], log.error_n[i])
+                uf[i] = next_feedforward(p.law, guards[i], uf[i], log.error_n[i], j)
         else:  # never learn from a damaged grasp: the next one reuses uf
             failed_in_a_row += 1
         why = _should_stop(config, guards, norms, failed_in_a_row)
@@ -989,6 +1057,40 @@ def resume(
     return config
 
 
+MEASURED_OVER_PREDICTED = 1.5
+"""The measured converged error may exceed the design's prediction by this factor before
+the user is warned: the prediction assumes a linear hand with the identified noise."""
+
+
+def learning_warnings(
+    iterations: Sequence[Mapping[str, Any]], learning: Mapping[str, Any] | None
+) -> list[str]:
+    """What the user must hear about one finger's learning: an unacceptable design, the
+    error ending above iteration 0, or a converged error above the design's prediction."""
+    out = []
+    if learning is not None and learning.get("warning"):
+        out.append(str(learning["warning"]))
+    means = [float(it["error_norm_mean"]) for it in iterations if it["runs"]]
+    if len(means) > 1 and means[-1] > means[0]:
+        out.append(
+            f"the error ends above iteration 0 ({means[-1]:.3g} N vs {means[0]:.3g} N): "
+            "learning made it worse; lower --gain or give a --cutoff-hz"
+        )
+    lo, hi = 3, tuning.DESIGN_ITERATIONS
+    late = [float(it["error_norm_mean"]) for it in iterations if lo <= it["index"] <= hi]
+    if learning is not None and late:
+        predicted = float(learning["choice"]["predicted_converged_n"])
+        measured = float(np.mean(late))
+        if measured > MEASURED_OVER_PREDICTED * predicted:
+            out.append(
+                f"the measured converged error {measured:.3g} N (iterations {lo}-{hi}) is "
+                f"above {MEASURED_OVER_PREDICTED:g}x the design's prediction {predicted:.3g} N: "
+                "the hand differs from the identified model more than its uncertainty says "
+                "(identify again, or check `graspilc floor` for what is achievable)"
+            )
+    return out
+
+
 def summary(store: Store, cid: int) -> dict[str, Any]:
     """Error norm per iteration per object, recomputed from the stored arrays.
 
@@ -1020,6 +1122,9 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             m = store.model(cid, name, f)
             entry["fit_percent"] = None if m is None else m.fit.get("simulation")
             entry["delay_samples"] = None if m is None else plant_delay(m)
+            d = store.design(cid, name, f)
+            entry["learning"] = None if d is None else d.checks.get("learning")
+            entry["warnings"] = learning_warnings(entry["iterations"], entry["learning"])
         first = next((f for f in info.config["fingers"] if f in o["fingers"]), None)
         o["iterations"] = o["fingers"][first]["iterations"] if first else []
     return {"campaign": cid, "status": info.status, "objects": objects}

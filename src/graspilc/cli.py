@@ -206,8 +206,14 @@ def run(
     gain: float | None = typer.Option(
         None, help="Learning gain: γ of the paper's law (1.0), k of p-type (0.5)."
     ),
-    cutoff_hz: float | None = typer.Option(None, help="Cutoff of the zero-phase D (Hz, 2.0)."),
+    cutoff_hz: float | None = typer.Option(
+        None, help="Cutoff of the zero-phase D (Hz; default: designed from the identified model)."
+    ),
     no_filter: bool = typer.Option(False, "--no-filter", help="Learn without D."),
+    decay_from: int | None = typer.Option(
+        None, help="First update whose gain decays (γ/2, γ/3, ...; default: designed)."
+    ),
+    constant_gain: bool = typer.Option(False, "--constant-gain", help="Never decay γ."),
     reference_n: float | None = typer.Option(None, help="Force reference (N; default per object)."),
     noise_n: float | None = typer.Option(None, help="Sensor noise (N; default: the backend's)."),
     converge_tol: float | None = typer.Option(
@@ -243,6 +249,7 @@ def run(
         "law": law,
         "gain": gain,
         "cutoff_hz": cutoff_hz,
+        "decay_from": decay_from,
         "reference_n": reference_n,
         "noise_n": noise_n,
         "converge_tol": converge_tol,
@@ -255,6 +262,10 @@ def run(
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")
         overrides["cutoff_hz"] = None
+    if constant_gain:
+        if decay_from is not None:
+            fail("give --decay-from or --constant-gain, not both")
+        overrides["decay_from"] = None
     progress, tick = grasp_progress(as_json)
     display: Any = progress
     if live and not as_json:
@@ -331,6 +342,12 @@ def run(
                     highlight=False,
                     soft_wrap=True,
                 )
+            for w in entry.get("warnings", []):
+                err_console.print(
+                    f"[yellow]warning:[/] {name}, {finger}: {escape(w)}",
+                    highlight=False,
+                    soft_wrap=True,
+                )
     if as_json:
         print_json(out)
         return
@@ -358,6 +375,11 @@ def run(
                 percent_change(it["error_norm_mean"], base),
             )
     console.print(table)
+    for name, obj in out["objects"].items():
+        for finger, entry in obj["fingers"].items():
+            if entry.get("learning") is not None:
+                console.print(f"{name}, {finger}:", end=" ", highlight=False)
+                _print_learning(entry["learning"])
     console.print(
         f"stored in {path}; figures: graspilc report {out['campaign']}"
         + ("" if store is None else f" --store {store}"),
@@ -385,9 +407,28 @@ def design(
     target_num: str | None = typer.Option(None, help="Target T numerator (overrides --poles)."),
     target_den: str | None = typer.Option(None, help="Target T denominator (overrides --poles)."),
     reduce: int | None = typer.Option(None, help="Also reduce C to this order (balanced trunc.)."),
+    noise_n: float = typer.Option(
+        0.05, "--noise-n", help="Sensor noise std the D design assumes (N)."
+    ),
+    gain_error: float = typer.Option(0.3, help="Relative plant gain error the D design assumes."),
+    reference_n: float = typer.Option(10.0, "--reference-n", help="Force reference (N)."),
+    samples: int = typer.Option(90, help="Samples per trial N."),
+    rise_s: float = typer.Option(0.5, help="Rise time of the force reference (s)."),
+    iterations: int = typer.Option(6, help="Last iteration K the learning design judges (3..K)."),
+    gain: float = typer.Option(1.0, help="Learning gain γ of the first updates."),
+    cutoff_hz: float | None = typer.Option(None, help="Force D's cutoff (Hz; default: designed)."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Force no D."),
+    decay_from: int | None = typer.Option(None, help="Force the first decaying update."),
+    constant_gain: bool = typer.Option(False, "--constant-gain", help="Force a constant γ."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
 ) -> None:
-    """Design Q, C and L from a plant and a target closed loop."""
+    """Design Q, C and L from a plant and a target closed loop, and the learning filter.
+
+    D (a cutoff or none) and the gain schedule are chosen from the model, a stated gain
+    error and the noise: the candidate with the smallest predicted converged error among
+    those that converge monotonically on every plant of the uncertainty set and end below
+    the initial error (the table lists them all).
+    """
     from graspilc.lti import make_tf
     from graspilc.youla import design as build
     from graspilc.youla import reduce_controller, target_from_poles, tf_dict
@@ -409,6 +450,27 @@ def design(
             )
         d = build(P, T, Co)
         out = d.as_dict()
+        from graspilc import tuning
+        from graspilc.loop import force_reference
+
+        if no_filter and cutoff_hz is not None:
+            fail("give --cutoff-hz or --no-filter, not both")
+        if constant_gain and decay_from is not None:
+            fail("give --decay-from or --constant-gain, not both")
+        ld = tuning.design_learning(
+            d.P,
+            d.C,
+            d.L,
+            force_reference(reference_n, samples, dt, rise_s),
+            noise_std_n=noise_n,
+            uncertainty=tuning.stated_uncertainty(gain_error),
+            iterations=iterations,
+            gain=gain,
+            cutoff_hz=None if no_filter else ("auto" if cutoff_hz is None else cutoff_hz),
+            decay_from=None if constant_gain else ("auto" if decay_from is None else decay_from),
+            converged_from=min(3, iterations),
+        )
+        out["learning"] = ld.as_dict()
         if reduce is not None:
             red = reduce_controller(d, reduce)
             out["C_reduced"] = tf_dict(red.C) | {
@@ -436,6 +498,32 @@ def design(
         f"phase margin {c['phase_margin_deg']:.1f} deg",
         highlight=False,
     )
+    from rich.table import Table
+
+    learning = out["learning"]
+    if learning["candidates"]:
+        table = Table(
+            "D",
+            "γ",
+            "margin",
+            "predicted converged (N)",
+            "bias (N)",
+            "noise × σ√N",
+            "acceptable",
+            title="learning filter candidates (worst plant of the uncertainty set)",
+        )
+        for cand in learning["candidates"]:
+            table.add_row(
+                "none" if cand["cutoff_hz"] is None else f"{cand['cutoff_hz']:g} Hz",
+                "constant" if cand["decay_from"] is None else f"decays from {cand['decay_from']}",
+                f"{cand['margin']:.3f}",
+                f"{cand['predicted_converged_n']:.3f}",
+                f"{cand['predicted_bias_n']:.3f}",
+                f"{cand['noise_amplification']:.2f}",
+                "yes" if cand["acceptable"] else "[red]no[/]",
+            )
+        console.print(table)
+    _print_learning(learning)
 
 
 def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: bool) -> None:
@@ -1092,9 +1180,16 @@ def simulate(
     law: str = typer.Option("paper", help="Learning law: paper, p-type, norm-optimal, none."),
     gain: float = typer.Option(1.0, help="Learning gain γ (the P-type gain for p-type)."),
     cutoff_hz: float | None = typer.Option(
-        2.0, help="Cutoff of the zero-phase Butterworth D (Hz)."
+        None, help="Cutoff of the zero-phase Butterworth D (Hz; default: designed from the model)."
     ),
     no_filter: bool = typer.Option(False, "--no-filter", help="Learn without D."),
+    decay_from: int | None = typer.Option(
+        None, help="First update whose gain decays (γ/2, γ/3, ...; default: designed)."
+    ),
+    constant_gain: bool = typer.Option(False, "--constant-gain", help="Never decay γ."),
+    gain_error: float | None = typer.Option(
+        None, help="Relative plant gain error the design assumes (default: max(0.3, plant error))."
+    ),
     order: int = typer.Option(2, help="Order of D."),
     step_weight: float = typer.Option(1e-3, help="Norm-optimal step weight λ."),
     input_weight: float = typer.Option(0.0, help="Norm-optimal input weight ρ."),
@@ -1132,7 +1227,9 @@ def simulate(
             delay=delay,
             law=law,  # type: ignore[arg-type]
             gain=gain,
-            cutoff_hz=None if no_filter else cutoff_hz,
+            cutoff_hz=None if no_filter else ("auto" if cutoff_hz is None else cutoff_hz),
+            decay_from=None if constant_gain else ("auto" if decay_from is None else decay_from),
+            gain_error=gain_error,
             order=order,
             rise_s=rise_s,
             n_samples=samples,
@@ -1182,13 +1279,35 @@ def simulate(
         prev_m, prev_p = m, p
     console.print(table)
     a = out["analysis"]
+    pred = out["iterations"][-1]["predicted_error_norm"]
     console.print(
-        f"analysis at plant gain {plant_gain:g}: spectral radius {a['spectral_radius']:.3g}, "
-        f"max singular value {a['max_singular_value']:.3g}, frequency bound "
-        f"{a['frequency_bound']:.3g}, noise amplification {a['noise_amplification']:.3g}; "
-        f"guard stopped {out['guard_tripped_runs']} run(s)",
+        f"analysis at plant gain {plant_gain:g}: predicted converged error {pred:.3g} N "
+        f"(noise {noise_n:g} N included), noise amplification {a['noise_amplification']:.3g} "
+        f"× σ√N; spectral radius {a['spectral_radius']:.3g} (says only whether it converges, "
+        f"not where), max singular value {a['max_singular_value']:.3g}, frequency bound "
+        f"{a['frequency_bound']:.3g}; guard stopped {out['guard_tripped_runs']} run(s)",
         highlight=False,
     )
+    if out["learning"] is not None:
+        _print_learning(out["learning"])
+    for w in out["warnings"]:
+        err_console.print(f"[bold yellow]warning:[/] {escape(w)}", highlight=False)
+
+
+def _print_learning(learning: dict[str, Any]) -> None:
+    """One line: the learning design's choice, its prediction and margin."""
+    c = learning["choice"]
+    how = "as given" if learning["forced"] else "designed from the model"
+    console.print(
+        f"learning: {c['describe']} ({how}; {learning['uncertainty']['source']}, noise "
+        f"{learning['noise_std_n']:.3g} N): predicted converged error "
+        f"{c['predicted_converged_n']:.3g} N (iterations {learning['converged_from']}-, "
+        f"from {c['predicted_initial_n']:.3g} N), bias {c['predicted_bias_n']:.3g} N, noise "
+        f"amplification {c['noise_amplification']:.3g} × σ√N, robustness margin {c['margin']:.3g}",
+        highlight=False,
+    )
+    if learning.get("warning"):
+        err_console.print(f"[bold yellow]warning:[/] {escape(learning['warning'])}")
 
 
 # --- graspilc floor (graspilc.floor: replay a learned feedforward) ---

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -50,7 +50,14 @@ class CampaignConfig(BaseModel):
     )
     law: LawName = "paper"
     gain: float = Field(1.0, gt=0, le=10, description="learning gain γ of the paper's law")
-    cutoff_hz: float | None = Field(2.0, gt=0, description="D cutoff (Hz); None: no D")
+    cutoff_hz: Annotated[float, Field(gt=0)] | Literal["auto"] | None = Field(
+        "auto", description="D cutoff (Hz); None: no D; auto: designed from the model"
+    )
+    decay_from: Annotated[int, Field(ge=0, le=1000)] | Literal["auto"] | None = Field(
+        "auto",
+        description="first update whose gain decays (γ/2, γ/3, ...); None: constant γ; "
+        "auto: designed from the model",
+    )
     filter_order: int = Field(2, ge=1, le=8)
     ptype_gain: float = Field(0.5, gt=0, le=10, description="gain k of the p-type law")
     input_weight: float = Field(0.0, ge=0, le=1e6, description="norm-optimal ρ")

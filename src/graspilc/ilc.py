@@ -6,9 +6,10 @@ Every law maps the feedforward and the error of one trial to the next feedforwar
 the controller input, so with the true closed loop T: ``y = T (r + uf)`` and
 ``e = r - y = (I - T) r - T uf`` (see :mod:`graspilc.loop`).
 
-The paper's law, :class:`LearningLaw`: ``uf_j = D (uf_{j-1} + γ L e_{j-1})`` with
-``L = 1/T`` improper by d samples (d = relative degree of T). What the code applies, in
-this order (and what :func:`analyze` lifts, so edge effects are part of every check):
+The paper's law, :class:`LearningLaw`: ``uf_j = D (uf_{j-1} + γ_j L e_{j-1})`` with
+``L = 1/T`` improper by d samples (γ_j constant, or decaying from some update on;
+:mod:`graspilc.tuning` chooses D and the schedule from the model; d = relative degree
+of T). What the code applies, in this order (and what :func:`analyze` lifts, so edge effects are part of every check):
 
 1. **Unreachable start.** ``e[:d]`` is set to zero: the force of the first d samples
    does not depend on the feedforward at all (T delays by d). Left in, it leaks into
@@ -31,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import control
@@ -133,8 +134,8 @@ def _hold_tail(v: Array, d: int) -> Array:
 class Law(Protocol):
     """What every learning law offers."""
 
-    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike) -> Array:
-        """Next feedforward (N) from this trial's feedforward (N) and error ``r - y`` (N)."""
+    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike, iteration: int = 0) -> Array:
+        """Next feedforward (N) from trial ``iteration``'s feedforward and error ``r - y``."""
         ...
 
     def frequency_map(self, true_loop: control.TransferFunction, omega_rad_s: Array) -> Complex:
@@ -158,6 +159,11 @@ class LearningLaw:
         Learning gain γ (> 0).
     zero_phase : bool
         Apply D forward and backward (the default) or causally once.
+    decay_from : int, optional
+        First update whose gain decreases: the update after trial j uses ``γ`` for
+        ``j < decay_from`` and ``γ / (j - decay_from + 2)`` from then on, so the later
+        updates average the trials' non-repeating error (sensor noise, grasp-to-grasp
+        variation) instead of re-learning each trial's own; None for a constant γ.
 
     Raises
     ------
@@ -172,6 +178,7 @@ class LearningLaw:
         D: control.TransferFunction | None = None,
         gain: float = 1.0,
         zero_phase: bool = True,
+        decay_from: int | None = None,
     ):
         num, den, dt = lti.parts(L)
         if not dt or dt is True or dt <= 0:
@@ -195,6 +202,9 @@ class LearningLaw:
                 raise DesignError("expected a stable D, found poles on or outside the unit circle")
         if not np.isfinite(gain) or gain <= 0:
             raise DesignError(f"expected a learning gain > 0, found {gain}")
+        if decay_from is not None and decay_from < 0:
+            raise DesignError(f"expected decay_from >= 0 (an update index), found {decay_from}")
+        self.decay_from = decay_from
         self.L = L
         self.D = D
         self.gain = float(gain)
@@ -208,8 +218,15 @@ class LearningLaw:
             return np.array(x, dtype=float)
         return zero_phase(self.D, x) if self.zero_phase else lti.apply(self.D, x)
 
-    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike) -> Array:
-        """Next feedforward ``D (uf + γ L e)`` with the edge policies of the module notes.
+    def gain_at(self, iteration: int) -> float:
+        """γ of the update after trial ``iteration`` (see ``decay_from``)."""
+        m = self.decay_from
+        if m is None or iteration < m:
+            return self.gain
+        return self.gain / (iteration - m + 2)
+
+    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike, iteration: int = 0) -> Array:
+        """Next feedforward ``D (uf + γ_j L e)`` with the edge policies of the module notes.
 
         Parameters
         ----------
@@ -217,6 +234,8 @@ class LearningLaw:
             Learning signal of the last trial (N).
         error : array_like, same shape
             Its error ``r - y`` (N).
+        iteration : int
+            Index j of that trial (the gain schedule's position).
         """
         uf, e = _pair(feedforward, error)
         d = self.advance
@@ -226,7 +245,7 @@ class LearningLaw:
             )
         e = e.copy()
         e[..., :d] = 0.0
-        v = _hold_tail(uf + self.gain * lti.apply(self.L, e), d)
+        v = _hold_tail(uf + self.gain_at(iteration) * lti.apply(self.L, e), d)
         return self.apply_d(v)
 
     def frequency_map(self, true_loop: control.TransferFunction, omega_rad_s: Array) -> Complex:
@@ -259,7 +278,7 @@ class PTypeLaw:
         self.gain = float(gain)
         self.delay = int(delay)
 
-    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike) -> Array:
+    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike, iteration: int = 0) -> Array:
         """Next feedforward (N); the last ``delay`` samples copy the last reachable one."""
         uf, e = _pair(feedforward, error)
         n, d = uf.shape[-1], self.delay
@@ -324,7 +343,7 @@ class NormOptimalLaw:
         self.Q = np.linalg.solve(outer, self.step_weight * eye + S)
         self.K = np.linalg.solve(outer, Tm.T)  # Q (λI + TᵀT)⁻¹ Tᵀ
 
-    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike) -> Array:
+    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike, iteration: int = 0) -> Array:
         """Next feedforward (N) from the last one and its error (N)."""
         uf, e = _pair(feedforward, error)
         if uf.shape[-1] != self.n_samples:
@@ -346,7 +365,7 @@ class NormOptimalLaw:
 class NoLearning:
     """Feedback alone: the feedforward never changes."""
 
-    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike) -> Array:
+    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike, iteration: int = 0) -> Array:
         """The same feedforward (N), copied."""
         uf, _ = _pair(feedforward, error)
         return uf.copy()
@@ -354,6 +373,11 @@ class NoLearning:
     def frequency_map(self, true_loop: control.TransferFunction, omega_rad_s: Array) -> Complex:
         """1 at every frequency."""
         return np.ones(np.shape(omega_rad_s), dtype=complex)
+
+
+def _gain_plant(P: control.TransferFunction, g: float) -> control.TransferFunction:
+    num, den, dt = lti.parts(P)
+    return lti.make_tf(g * num, den, dt)
 
 
 def closed_loop(
@@ -629,6 +653,113 @@ def analyze(
     )
 
 
+@dataclass(frozen=True)
+class Prediction:
+    """Expected error norms of a learning run, the gain schedule and noise included.
+
+    Attributes
+    ----------
+    error_norms : ndarray, shape (iterations + 1,)
+        RMS error norm ``sqrt(E |e_j|²)`` of trials 0..iterations from uf = 0 (N).
+    noise_free_norms : ndarray, shape (iterations + 1,)
+        The same without noise: ``|E e_j|`` (N).
+    noise_std_n : float
+        Noise on the force reading the prediction assumes (N).
+    """
+
+    error_norms: Array
+    noise_free_norms: Array
+    noise_std_n: float
+
+    def converged_n(self, first: int) -> float:
+        """Mean predicted error norm of iterations ``first``..last (N)."""
+        return float(np.mean(self.error_norms[min(first, self.error_norms.size - 1) :]))
+
+
+def predict(
+    law: Law,
+    true_loop: control.TransferFunction | Sequence[control.TransferFunction],
+    reference: npt.ArrayLike,
+    iterations: int,
+    noise_std_n: float = 0.0,
+    initial_error: npt.ArrayLike | None = None,
+    input_noise: tuple[Sequence[control.TransferFunction], float] | None = None,
+) -> Prediction | list[Prediction]:
+    """Expected error norm per iteration of ``law`` on the true loop, with noise.
+
+    Each update is lifted from ``law.update(..., iteration=j)`` itself (so a decaying gain
+    and every edge policy are included): ``uf_{j+1} = A_j uf_j + G_j e_j`` with
+    ``e_j = e0 - T uf_j - (I - T) n_j`` for white noise n of std σ on the force reading.
+    The mean and the covariance of uf are propagated exactly; the RMS norm is
+    ``sqrt(|e0 - T E uf_j|² + tr(T X_j Tᵀ) + σ² |I - T|_F²)``.
+
+    Parameters
+    ----------
+    law : Law
+        A linear learning law.
+    true_loop : control.TransferFunction or sequence of them
+        Closed loop of the (true or assumed) plant with C; a sequence predicts on each
+        (the law's lifted updates are shared) and returns a list.
+    reference : array_like, shape (N,)
+        Force reference (N).
+    iterations : int
+        Learning updates.
+    noise_std_n : float
+        Sensor noise std σ (N).
+    initial_error : array_like, optional
+        Noise-free error of trial 0 (N); default ``(I - T) r``.
+    input_noise : (sequence of control.TransferFunction, float), optional
+        White noise on the servo command (e.g. its quantization, std ``Δ/√12``, degrees),
+        reaching the error through ``-P S``: one ``P S`` map per loop, and its std.
+    """
+    r = np.asarray(reference, dtype=float)
+    n = r.size
+    if not 1 <= n <= MAX_LIFTED_SAMPLES:
+        raise ConvergenceError(
+            f"expected 1..{MAX_LIFTED_SAMPLES} samples for the lifted prediction, found {n}"
+        )
+    q_maps, q_std = input_noise if input_noise is not None else ([], 0.0)
+    loops = [true_loop] if isinstance(true_loop, control.TransferFunction) else list(true_loop)
+    eye = np.eye(n)
+    lifts: dict[Any, tuple[Array, Array]] = {}
+    updates = []
+    for j in range(iterations):  # A_j, G_j; a LearningLaw's depend on j only through γ_j
+        key = law.gain_at(j) if isinstance(law, LearningLaw) else j
+        if key not in lifts:
+            lifts[key] = (
+                law.update(eye, np.zeros((n, n)), j).T,
+                law.update(np.zeros((n, n)), eye, j).T,
+            )
+        updates.append(lifts[key])
+    out = []
+    for i, loop in enumerate(loops):
+        Tl = lti.lifted(loop, n)
+        W = eye - Tl
+        V = lti.lifted(q_maps[i], n) if q_std > 0 else np.zeros((n, n))
+        e0 = r - Tl @ r if initial_error is None else np.asarray(initial_error, dtype=float)
+        mean = np.zeros(n)
+        X = np.zeros((n, n))
+        var_w = noise_std_n**2 * float(np.sum(W * W)) + q_std**2 * float(np.sum(V * V))
+        noisy = noise_std_n > 0 or q_std > 0
+        rms = np.empty(iterations + 1)
+        free = np.empty(iterations + 1)
+        for j in range(iterations + 1):
+            em = e0 - Tl @ mean
+            free[j] = float(np.linalg.norm(em))
+            spread = float(np.sum((Tl @ X) * Tl)) if noisy else 0.0
+            rms[j] = math.sqrt(max(em @ em + spread + var_w, 0.0))
+            if j == iterations:
+                break
+            A, G = updates[j]
+            M = A - G @ Tl
+            mean = M @ mean + G @ e0
+            if noisy:
+                B, Bq = G @ W, G @ V
+                X = M @ X @ M.T + noise_std_n**2 * (B @ B.T) + q_std**2 * (Bq @ Bq.T)
+        out.append(Prediction(rms, free, float(noise_std_n)))
+    return out[0] if isinstance(true_loop, control.TransferFunction) else out
+
+
 # --------------------------------------------------------------------------- guard
 
 
@@ -746,7 +877,8 @@ class StudyResult:
     error_norms : ndarray, shape (runs, iterations + 1)
         2-norm of ``r - y`` of every trial (N); column 0 is feedback alone.
     predicted_error_norms : ndarray, shape (iterations + 1,)
-        Noise-free prediction of the lifted analysis at the nominal gain (N).
+        Expected error norm from :func:`predict` at the nominal gain, the gain schedule
+        and the sensor noise included (N).
     analysis : ConvergenceAnalysis
         Of the law on the loop with the nominal plant gain.
     plant_gains : ndarray, shape (runs,)
@@ -763,6 +895,35 @@ class StudyResult:
     plant_gains: Array
     faulted: npt.NDArray[np.bool_]
     guard_tripped: npt.NDArray[np.bool_]
+    learning: dict[str, Any] | None = None
+    """The learning design the law came from (:mod:`graspilc.tuning`), if any."""
+
+    def warnings(self) -> list[str]:
+        """What the user must hear: the measured error above the prediction or above
+        iteration 0, and a learning setting that fails the design's tests."""
+        mean = self.error_norms.mean(axis=0)
+        std = self.error_norms.std(axis=0)
+        out = []
+        if self.learning is not None and self.learning.get("warning"):
+            out.append(str(self.learning["warning"]))
+        last = mean.size - 1
+        if last > 0 and mean[last] > mean[0]:
+            out.append(
+                f"the error ends above iteration 0 ({mean[last]:.3g} N at iteration {last} vs "
+                f"{mean[0]:.3g} N): learning made it worse; lower the gain or add a D"
+            )
+        # a prediction is an expectation over runs: allow 3 standard errors and 25 %
+        slack = 3.0 * std / np.sqrt(self.error_norms.shape[0])
+        above = np.flatnonzero(mean > 1.25 * self.predicted_error_norms + slack)
+        if above.size:
+            j = int(above[0])
+            out.append(
+                f"the measured error rises above the prediction from iteration {j} "
+                f"({mean[j]:.3g} N vs {self.predicted_error_norms[j]:.3g} N predicted): the "
+                "hand differs from the model more than the design assumed (servo steps, "
+                "limits, the force reflex, or a plant error beyond the stated one)"
+            )
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         """The study's JSON form (iterations with mean and spread, analysis)."""
@@ -781,6 +942,8 @@ class StudyResult:
             ],
             "analysis": self.analysis.as_dict(),
             "guard_tripped_runs": int(self.guard_tripped.sum()),
+            "learning": self.learning,
+            "warnings": self.warnings(),
         }
 
 
@@ -843,9 +1006,12 @@ def monte_carlo(
     norms = np.empty((runs, iterations + 1))
     faulted = np.zeros((runs, iterations + 1), dtype=bool)
     learning = np.ones(runs, dtype=bool)
+    first_error: Array | None = None
     for j in range(iterations + 1):
         trial = hands.run_trial(C, r, uf)
         norms[:, j] = np.linalg.norm(trial.error_n, axis=1)
+        if j == 0 and trial.ok.any():
+            first_error = trial.error_n[trial.ok]
         faulted[:, j] = ~trial.ok
         if guards is not None:
             for i in np.flatnonzero(learning & trial.ok):  # as a campaign: faulted trials
@@ -853,12 +1019,22 @@ def monte_carlo(
                     learning[i] = False
                     uf[i] = guards[i].best_feedforward
         if j < iterations:
-            nxt = law.update(uf, trial.error_n)
+            nxt = law.update(uf, trial.error_n, j)
             take = learning & trial.ok
             uf = np.where(take[:, None], nxt, uf)
-    analysis = analyze(law, closed_loop(P, C, plant_gain), n)
-    predicted = np.linalg.norm(analysis.predicted_errors(r, iterations), axis=1)
-    return StudyResult(norms, predicted, analysis, gains, faulted, ~learning)
+    loop_ = closed_loop(P, C, plant_gain)
+    analysis = analyze(law, loop_, n)
+    noise = float(hand_options.get("noise_std_n", 0.0))
+    # from the measured first trial: the approach leaves the hand at contact with some
+    # force and servo state, which (I - T) r alone does not describe
+    e0 = first_error.mean(axis=0) if first_error is not None else None
+    step = float(hand_options.get("servo_resolution_deg", hands.servo_resolution_deg))
+    ps = lti.make_tf(*closed_loop_maps(_gain_plant(P, plant_gain), C)["PS"], float(P.dt))
+    pred = predict(
+        law, loop_, r, iterations, noise, initial_error=e0, input_noise=([ps], step / math.sqrt(12))
+    )
+    assert isinstance(pred, Prediction)
+    return StudyResult(norms, pred.error_norms, analysis, gains, faulted, ~learning)
 
 
 def make_law(
@@ -899,7 +1075,7 @@ def study(
     delay: int = 1,
     law: LawName = "paper",
     gain: float = 1.0,
-    cutoff_hz: float | None = None,
+    cutoff_hz: float | None | str = "auto",
     order: int = 2,
     n_samples: int = 90,
     reference_n: float = 10.0,
@@ -914,6 +1090,8 @@ def study(
     step_weight: float = 1e-3,
     servo_resolution_deg: float = 0.1,
     rise_s: float = RISE_S,
+    decay_from: int | None | str = "auto",
+    gain_error: float | None = None,
 ) -> StudyResult:
     """A learning study from plain numbers: design, law, Monte Carlo on the model hand.
 
@@ -922,18 +1100,55 @@ def study(
     The hand has its default realism (servo steps of ``servo_resolution_deg``, slew and
     range limits, the force reflex, the FSR path and its ADC) plus ``noise_std_n``; see
     :func:`monte_carlo` for the gains.
+
+    For the paper's law, D's cutoff and the gain schedule left at "auto" are designed
+    from the model (:func:`graspilc.tuning.design_learning`) with the noise
+    ``noise_std_n`` and a stated gain error ``gain_error`` (default: the larger of
+    ``plant_error`` and 0.3, and of ``|plant_gain - 1|``); the other laws take D and γ
+    as given ("auto" meaning no D).
     """
     P = lti.make_tf(plant_num, plant_den, dt)
     d = design(P, target_from_poles(poles_s, dt, delay))
-    D = None if cutoff_hz is None else lowpass(cutoff_hz, order, dt)
-    the_law = make_law(
-        law, d.L, d.T, n_samples, gain=gain, D=D, input_weight=input_weight, step_weight=step_weight
-    )
-    return monte_carlo(
+    r = force_reference(reference_n, n_samples, dt, rise_s)
+    learning = None
+    if law == "paper":
+        from graspilc import tuning
+
+        stated = max(plant_error, 0.3, abs(plant_gain - 1.0)) if gain_error is None else gain_error
+        ld = tuning.design_learning(
+            d.P,
+            d.C,
+            d.L,
+            r,
+            noise_std_n=noise_std_n,
+            uncertainty=tuning.stated_uncertainty(min(stated, 0.95)),
+            iterations=max(iterations, 1),
+            gain=gain,
+            order=order,
+            cutoff_hz=cutoff_hz,
+            decay_from=decay_from,
+            converged_from=min(3, iterations),
+        )
+        the_law: Law = ld.law(d.L)
+        learning = ld.as_dict()
+    else:
+        cut = None if cutoff_hz in (None, "auto") else float(cutoff_hz)
+        D = None if cut is None else lowpass(cut, order, dt)
+        the_law = make_law(
+            law,
+            d.L,
+            d.T,
+            n_samples,
+            gain=gain,
+            D=D,
+            input_weight=input_weight,
+            step_weight=step_weight,
+        )
+    result = monte_carlo(
         d.P,
         d.C,
         the_law,
-        force_reference(reference_n, n_samples, dt, rise_s),
+        r,
         runs=runs,
         iterations=iterations,
         seed=seed,
@@ -943,3 +1158,4 @@ def study(
         noise_std_n=noise_std_n,
         servo_resolution_deg=servo_resolution_deg,
     )
+    return replace(result, learning=learning)

@@ -860,15 +860,21 @@ def _draw(report: _Report, folder: Path) -> None:
 
 def _law(config: CampaignConfig, design: DesignRecord) -> tuple[ilc.Law, str]:
     """The campaign's learning law for one design, and a one-line description of it."""
-    law = campaign.make_law(config, make_tf(*design.L, design.dt), make_tf(*design.T, design.dt))
+    learning = design.checks.get("learning")
+    law = campaign.make_law(
+        config, make_tf(*design.L, design.dt), make_tf(*design.T, design.dt), learning
+    )
+    cutoff, decay = campaign.law_settings(config, learning)
     described = {
-        "paper": f"paper's law D (uf + γ L e), γ = {config.gain:g}, "
+        "paper": f"paper's law D (uf + γ_j L e), γ = {config.gain:g}"
+        + ("" if decay is None else f" decaying from update {decay} (γ/2, γ/3, ...)")
+        + ", "
         + (
-            f"D: zero-phase Butterworth order {config.filter_order}, cutoff "
-            f"{config.cutoff_hz:g} Hz (|D|²)"
-            if config.cutoff_hz is not None
+            f"D: zero-phase Butterworth order {config.filter_order}, cutoff {cutoff:g} Hz (|D|²)"
+            if cutoff is not None
             else "D = 1"
-        ),
+        )
+        + (" (designed from the model)" if learning is not None else ""),
         "p-type": f"P-type law, gain {config.ptype_gain:g}",
         "norm-optimal": f"norm-optimal law, ρ = {config.input_weight:g}, "
         f"λ = {config.step_weight:g}",

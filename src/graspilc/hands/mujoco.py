@@ -42,6 +42,20 @@ DEADBAND_DEG: tuple[float, ...] = (0.45, 0.9, 0.9, 0.9, 0.9)
 """Servo dead band per finger (degrees): 5 us (MG995) and 10 us (SG90) of pulse width
 over about 2000 us for 180 degrees. The servo ignores command changes smaller than this."""
 
+PULSE_US_PER_DEG = (2400 - 544) / 180.0
+"""Pulse width per degree of the firmware's servo calibration (``firmware/pins.h``)."""
+
+DITHER_DEG: tuple[float, ...] = tuple(us / PULSE_US_PER_DEG for us in (3.5, 7.0, 7.0, 7.0, 7.0))
+"""The firmware's pulse dither per finger (``DITHER_COUNTS`` in ``firmware/pins.h``, in
+0.5 us Timer1 counts: 10 for the thumb, 20 for the 9 g fingers): at least each servo's
+dead band, so every frame moves the servo whatever the command does (at half the dead
+band a command step between 0.1 and 1 dead band can leave the set point stuck)."""
+
+SERVO_FRAME_S = 0.020
+"""Servo pulse frame (s): a hobby servo reads one pulse width every 20 ms (50 Hz), so a
+command change takes effect at the next frame, and its dead band compares pulse widths
+frame by frame."""
+
 UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -178,6 +192,19 @@ class MujocoHand(Hand):
         Sensor channel of every fingertip.
     parameters : HandParameters, optional
         This hand's deviations from the nominal model (a tolerance study's sample).
+    dither_deg : float or sequence of float
+        Amplitude of the board's pulse dither per finger (degrees, >= 0): the pulse
+        width of each servo frame is the command plus ``+dither_deg`` and ``-dither_deg``
+        on alternate frames (the firmware's pulse generator, ``graspilc_hand.ino``).
+        With ``2 dither_deg`` above the dead band every frame moves the servo, so its
+        set point follows the command's average instead of sticking within the dead
+        band; the 25 Hz ripple is filtered by the servo's lag. Default
+        :data:`DITHER_DEG`; 0 for plain pulses.
+    frame_sync : bool
+        The board starts a servo frame at every sample tick (frames of 20, 20 and
+        16.8 ms in a 56.8 ms period, the dither's sign restarting with +), so a command
+        always takes effect at the same point of the period; False for free-running
+        20 ms frames, whose phase against the sample clock differs from grasp to grasp.
     """
 
     def __init__(
@@ -189,11 +216,18 @@ class MujocoHand(Hand):
         limits: SafetyLimits | None = None,
         fsr: FsrSpec = DEFAULT_FSR,
         parameters: HandParameters | None = None,
+        dither_deg: float | Sequence[float] = DITHER_DEG,
+        frame_sync: bool = True,
     ) -> None:
         if substeps < 1:
             raise ConfigError(f"expected substeps >= 1 per control period, found {substeps}")
         if noise_std_n < 0:
             raise ConfigError(f"expected noise_std_n >= 0 (N), found {noise_std_n}")
+        dither = np.broadcast_to(np.asarray(dither_deg, dtype=float), (len(FINGERS),))
+        if not np.all((dither >= 0.0) & (dither <= 2.0)):
+            raise ConfigError(
+                f"expected a pulse dither of 0 to 2 degrees per finger, found {dither_deg}"
+            )
         self.object = object_spec(object_name)
         self.limits = limits if limits is not None else SafetyLimits()
         self.period_s = SAMPLE_PERIOD_S
@@ -222,6 +256,10 @@ class MujocoHand(Hand):
         self.parameters = parameters or HandParameters()
         if parameters is not None:
             self._deadband = apply_parameters(m, self.object.name, parameters, DEADBAND_DEG)
+        self.dither_deg = dither.copy()
+        self.frame_sync = bool(frame_sync)
+        self._substep = 0  # physics steps since reset: the servo frame clock
+        self._frame = 0  # frames started since reset (the dither's sign alternates)
         self._command = np.full(self.n_fingers, self.limits.open_deg)
         self._target = self._command.copy()
         self._force = np.zeros(self.n_fingers)
@@ -248,6 +286,7 @@ class MujocoHand(Hand):
         mujoco.mj_step(m, d, nstep=10 * self.substeps)  # settle under gravity
         d.time = 0.0
         self._sequence = 0
+        self._substep = self._frame = 0  # the board restarts its pulse frames on RESET
         return self._read(Fault.NONE)
 
     def step(self, servo_deg: npt.ArrayLike) -> Reading:
@@ -274,12 +313,35 @@ class MujocoHand(Hand):
         applied = self.limits.clamp(requested, self._command, self.period_s, self._force)
         held = (self._force > self.limits.force_limit_n) & (requested > self._command)
         self._command = applied
-        moved = np.abs(applied - self._target) >= self._deadband
-        self._target = np.where(moved, applied, self._target)
-        self.data.ctrl[:] = np.radians(self._target)
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        self._run_frames(applied)
         self._sequence += 1
         return self._read(Fault.FORCE_LIMIT if held.any() else Fault.NONE)
+
+    def _run_frames(self, command: Array) -> None:
+        """One control period of physics; the servos read the pulse at each 20 ms frame.
+
+        At a frame start the pulse width is the command plus the frame's dither; a servo
+        whose pulse differs from its set point by its dead band or more takes it as its
+        new set point, otherwise it ignores it (the dead band).
+        """
+        h = self.model.opt.timestep
+        if self.frame_sync:
+            self._substep = self._frame = 0
+        done = 0
+        while done < self.substeps:
+            next_frame = int(np.ceil(self._frame * SERVO_FRAME_S / h - 1e-9))
+            if next_frame <= self._substep:
+                sign = 1.0 if self._frame % 2 == 0 else -1.0
+                pulse = command + sign * self.dither_deg
+                moved = np.abs(pulse - self._target) >= self._deadband
+                self._target = np.where(moved, pulse, self._target)
+                self.data.ctrl[:] = np.radians(self._target)
+                self._frame += 1
+                continue
+            n = min(self.substeps - done, next_frame - self._substep)
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            done += n
+            self._substep += n
 
     def release(self) -> None:
         """Command every servo open and run one period so the fingers leave the object."""

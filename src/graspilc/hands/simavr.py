@@ -29,7 +29,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
@@ -82,22 +82,24 @@ def build_harness() -> Path:
 
 @dataclass(frozen=True)
 class ServoCalibration:
-    """Pulse widths at 0 and 180 degrees per finger (us), as in ``firmware/pins.h``."""
+    """Pulse widths at 0 and 180 degrees per finger (us), as in ``firmware/pins.h``, and
+    the pulse dither (``DITHER_COUNTS``, us): frames of a period carry +, -, + it."""
 
     min_us: npt.NDArray[np.float64]
     max_us: npt.NDArray[np.float64]
+    dither_us: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(5))
 
     @classmethod
     def from_pins_h(cls, path: Path | None = None) -> ServoCalibration:
-        """Read ``SERVO_MIN_US`` and ``SERVO_MAX_US`` from the firmware's pin map."""
+        """Read ``SERVO_MIN_US``, ``SERVO_MAX_US`` and ``DITHER_COUNTS`` from the pin map."""
         text = (path or FIRMWARE_DIR / "pins.h").read_text()
         arrays = {}
-        for name in ("SERVO_MIN_US", "SERVO_MAX_US"):
+        for name in ("SERVO_MIN_US", "SERVO_MAX_US", "DITHER_COUNTS"):
             m = re.search(rf"{name}\[[^\]]*\]\s*=\s*\{{([^}}]*)\}}", text)
             if m is None:
                 raise HandError(f"expected {name} = {{...}} in {path or 'firmware/pins.h'}")
             arrays[name] = np.array([float(v) for v in m[1].split(",")])
-        return cls(arrays["SERVO_MIN_US"], arrays["SERVO_MAX_US"])
+        return cls(arrays["SERVO_MIN_US"], arrays["SERVO_MAX_US"], 0.5 * arrays["DITHER_COUNTS"])
 
     def intended_us(self, cdeg: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """The pulse width the firmware means for a position in centidegrees (us).
@@ -381,7 +383,9 @@ class FirmwareEmulator:
         self.port = self.chip.port
 
     def _sample(self, tick: Tick) -> npt.ArrayLike:
-        deg = self.calibration.to_deg(tick.width_us)
+        # The frames since the last tick carry the command ± the dither: their mid-width is
+        # the command, which the hand's own servo-frame model (hands.mujoco) dithers again.
+        deg = self.calibration.to_deg(0.5 * (tick.shortest_us + tick.longest_us))
         reading = self.hand.step(deg)
         self.applied_deg.append(deg)
         self._counts = force_to_counts(reading.force_n, self.spec)
