@@ -9,7 +9,8 @@ the controller input, so with the true closed loop T: ``y = T (r + uf)`` and
 The paper's law, :class:`LearningLaw`: ``uf_j = D (uf_{j-1} + γ_j L e_{j-1})`` with
 ``L = 1/T`` improper by d samples (γ_j constant, or decaying from some update on;
 :mod:`graspilc.tuning` chooses D and the schedule from the model; d = relative degree
-of T). What the code applies, in this order (and what :func:`analyze` lifts, so edge effects are part of every check):
+of T). What the code applies, in this order (and what :func:`analyze` lifts, so edge
+effects are part of every check):
 
 1. **Unreachable start.** ``e[:d]`` is set to zero: the force of the first d samples
    does not depend on the feedforward at all (T delays by d). Left in, it leaks into
