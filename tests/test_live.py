@@ -88,3 +88,21 @@ def test_cli_run_live(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "thumb: sample 90/90" in result.stderr and "●" in result.stderr
     assert "error norm per iteration" in result.stdout
+
+
+def test_cli_live_during_a_serial_campaign_on_the_emulator(tmp_path: Path) -> None:
+    from graspilc.hands.emulator import emulated_port
+
+    lti = make_config({"backend": "lti", "objects": ["spool"], "seed": 5})
+    with emulated_port(campaign.make_hand(lti, "spool"), watchdog_s=5.0) as port:
+        args = ["run", "--backend", "serial", "--port", port, "--object", "spool", "--runs", "1"]
+        result = runner.invoke(
+            app, [*args, "--iterations", "1", "--store", str(tmp_path / "s"), "--live"]
+        )
+    assert result.exit_code == 0, result.output
+    assert "thumb: sample 90/90" in result.stderr
+
+
+def test_live_refuses_worker_processes(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["run", "--live", "--workers", "2", "--store", str(tmp_path / "s")])
+    assert result.exit_code == 2 and "--live draws the grasps this process runs" in result.stderr

@@ -295,6 +295,14 @@ def _band(
     data[name] = {"x": x, "low": low, "high": high}
 
 
+def _spread(
+    ax: Axes, data: Sidecar, name: str, x: Array, runs: Array, color: str, label: str
+) -> None:
+    """Mean over runs (rows) as a line, min-max band around it: ``name_mean_n``, ``name_band_n``."""
+    _band(ax, data, f"{name}_band_n", x, runs.min(axis=0), runs.max(axis=0), color)
+    _line(ax, data, f"{name}_mean_n", x, runs.mean(axis=0), color=color, label=label)
+
+
 def _jsonable(value: Any) -> Any:
     """Arrays to lists, NaN and infinities to None (strict JSON)."""
     if isinstance(value, np.ndarray):
@@ -520,24 +528,8 @@ def _error_time_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure
             )
             continue
         t, errors = _stack(p, report, j, "error", "error-over-time")
-        _band(
-            ax,
-            data,
-            f"iteration_{j}_band_n",
-            t,
-            errors.min(axis=0),
-            errors.max(axis=0),
-            f"C{color}",
-        )
-        _line(
-            ax,
-            data,
-            f"iteration_{j}_mean_n",
-            t,
-            errors.mean(axis=0),
-            color=f"C{color}",
-            label=f"iteration {j}: mean of {len(errors)} run(s), band min-max",
-        )
+        label = f"iteration {j}: mean of {len(errors)} run(s), band min-max"
+        _spread(ax, data, f"iteration_{j}", t, errors, f"C{color}", label)
         shown.append(j)
     if not shown:
         raise DataError(
@@ -581,23 +573,8 @@ def _force_time_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure
             lw=1.0,
             label="reference r",
         )
-        _band(
-            ax,
-            data,
-            f"iteration_{j}_force_band_n",
-            t,
-            force.min(axis=0),
-            force.max(axis=0),
-            f"C{k}",
-        )
-        _line(
-            ax,
-            data,
-            f"iteration_{j}_force_mean_n",
-            t,
-            force.mean(axis=0),
-            color=f"C{k}",
-            label=f"force y, mean of {len(force)}",
+        _spread(
+            ax, data, f"iteration_{j}_force", t, force, f"C{k}", f"force y, mean of {len(force)}"
         )
         ax.set_title(f"iteration {j}" + (" (last)" if j == last else ""))
         ax.legend(loc="lower right", fontsize=8)
@@ -1024,11 +1001,13 @@ def _check_rows(report: _Report) -> list[list[Any]]:
 
 def _figure_html(fig: _Figure, label: str) -> str:
     png, svg = html.escape(f"{fig.stem}.png"), html.escape(f"{fig.stem}.svg")
+    data = html.escape(f"{fig.stem}.json")
     alt = html.escape(f"{fig.kind.replace('_', ' ')} figure of {label}")
     return (
         f'<figure id="{html.escape(fig.stem)}"><a href="{svg}"><img src="{png}" alt="{alt}">'
         f"</a><figcaption>{html.escape(fig.caption)} "
-        f'(<a href="{svg}">SVG</a>, <a href="{png}">PNG</a>)</figcaption></figure>'
+        f'(<a href="{svg}">SVG</a>, <a href="{png}">PNG</a>, <a href="{data}">data</a>)'
+        "</figcaption></figure>"
     )
 
 
