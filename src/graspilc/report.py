@@ -639,8 +639,8 @@ class Prediction:
     noise_free_n : ndarray
         ``||e_j||`` of the analysis from the measured mean error of iteration 0.
     with_noise_n : ndarray
-        Expected ``sqrt(E||e_j||²)`` with the sensor noise σ: it enters the error through
-        ``I - T`` and the learning through the law (zero when σ is unknown).
+        Expected ``sqrt(E||e_j||²)`` with the sensor noise σ (:func:`graspilc.ilc.predict`:
+        it enters the error through ``I - T`` and the learning through the law).
     noise_std_n : float or None
         σ (N) used; None when the backend's is unknown (a real hand).
     floor_n : float
@@ -680,25 +680,25 @@ def predict(p: _Pair, report: _Report, last: int) -> Prediction:
         )
     law, _ = _law(config, p.design)
     C = make_tf(*p.design.C, p.design.dt)
-    a = ilc.analyze(law, ilc.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C), n)
-    e = a.predicted_errors(ref.mean(axis=0), last, initial_error=errors.mean(axis=0))
-    sigma = _noise_std(config)
-    # Noise n on the reading reaches e as -(I - T) n and the next feedforward through G.
-    W = np.eye(n) - a.T
-    B = a.G @ W
-    X = np.zeros((n, n))
-    noise = np.empty(last + 1)
-    for j in range(last + 1):
-        noise[j] = np.trace(a.T @ X @ a.T.T) + np.sum(W * W)
-        X = a.M @ X @ a.M.T + B @ B.T
-    s2 = 0.0 if sigma is None else sigma**2
-    norms = np.linalg.norm(e, axis=1)
+    learning = p.design.checks.get("learning") or {}
+    # The noise the design assumed (identified from the model's residual), else the
+    # configured or simulated sensor's; a real hand without a design: unknown.
+    sigma = learning.get("noise_std_n", _noise_std(config))
+    predicted = ilc.predict(
+        law,
+        ilc.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C),
+        ref.mean(axis=0),
+        last,
+        0.0 if sigma is None else float(sigma),
+        initial_error=errors.mean(axis=0),
+    )
+    assert isinstance(predicted, ilc.Prediction)
     return Prediction(
         np.arange(last + 1.0),
-        norms,
-        np.sqrt(norms**2 + s2 * noise),
-        sigma,
-        math.nan if sigma is None else sigma * math.sqrt(n),
+        predicted.noise_free_norms,
+        predicted.error_norms,
+        None if sigma is None else float(sigma),
+        math.nan if sigma is None else float(sigma) * math.sqrt(n),
     )
 
 
