@@ -96,7 +96,7 @@ def test_config_types_are_strict_and_counts_bounded(tmp_path):
         "gain = 1e300": "gain: Input should be less than or equal to 10",
         "runs = 1000000000": "less than or equal to 1000",
         "samples = 200000": "samples: Input should be less than or equal to 2000",
-        "delay = 100000": "delay: Input should be less than or equal to 10",
+        "delay = 100000": "delay: Input should be less than or equal to 20",
         "poles = [nan]": "poles.0: Input should be a finite number",
         'law = "p-type"\ngain = 2.0': "the p-type law's gain is ptype_gain",
         "ptype_gain = 0.2": "ptype_gain is the p-type law's gain",

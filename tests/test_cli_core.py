@@ -102,4 +102,6 @@ def test_identify_in_simulation_compares_with_the_paper():
     assert paper["dc_gain_n_per_deg"] == pytest.approx(3.82, abs=0.01)
     assert 0.5 < out["dc_gain_n_per_deg"] / paper["dc_gain_n_per_deg"] < 2
     assert 0.5 < out["time_constant_s"] / paper["time_constant_s"] < 2
-    assert out["fit_percent"]["simulation_fresh_grasp"] > 80
+    assert out["fit_percent"]["simulation"] > 80
+    assert set(out["fit_percent"]) == {"simulation", "one_step"}  # the keys of a CSV log
+    assert out["fit_data"].startswith("a fresh grasp")

@@ -18,9 +18,51 @@ from rich.markup import escape
 
 from graspilc.errors import GraspilcError
 
-app = typer.Typer(no_args_is_help=True, add_completion=False, help=__doc__)
+app = typer.Typer(
+    no_args_is_help=True,
+    add_completion=False,
+    help=__doc__,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
 console = Console()
 err_console = Console(stderr=True)
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        from graspilc import __version__
+
+        sys.stdout.write(f"graspilc {__version__}\n")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_show_version, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """Command line of graspilc: parse, call one library function, print."""
+
+
+def _flags_show_no_type() -> None:
+    """A flag takes no value: show no ``<bool>`` type beside it in ``--help``.
+
+    Newer Typer versions label every option with its type, flags included; this keeps
+    the label for options that take a value and drops it for flags.
+    """
+    option = typer.core.TyperOption
+    shown = getattr(option, "display_type_rich", None)
+    if shown is None:
+        return
+
+    def display(self: Any, ctx: Any) -> str | None:
+        return None if self.is_flag else shown(self, ctx)
+
+    option.display_type_rich = display  # type: ignore[method-assign]
+
+
+_flags_show_no_type()
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -62,6 +104,12 @@ def floats(text: str, name: str) -> list[float]:
     except ValueError:
         fail(f"{name}: expected comma-separated numbers such as 0.79,0.62, found {text!r}")
     return []
+
+
+def check_range(name: str, value: float, low: float, high: float, unit: str = "") -> None:
+    """Exit 2 unless ``low <= value <= high`` (and finite), naming the option."""
+    if not (math.isfinite(value) and low <= value <= high):
+        fail(f"{name}: expected {low:g} to {high:g}{unit}, found {value:g}; give a value in range")
 
 
 hand_app = typer.Typer(no_args_is_help=True, help="Talk to a real hand over a serial port.")
@@ -531,19 +579,21 @@ def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: b
     from graspilc.hands.mujoco import calibrate
 
     cal = run_or_fail(lambda: calibrate(object_name, finger, seed))
-    out = {
+    out: dict[str, Any] = {
         "dt": cal.model.dt,
         "num": cal.model.num.tolist(),
         "den": cal.model.den.tolist(),
         "theta": cal.model.theta.tolist(),
         "dc_gain_n_per_deg": cal.dc_gain_n_per_deg,
         "time_constant_s": cal.time_constant_s,
-        "fit_percent": {"simulation_fresh_grasp": cal.fit_percent},
+        "fit_percent": {"simulation": cal.fit_percent, "one_step": None},
+        "fit_data": "a fresh grasp (seed + 1), not the identification grasp",
         "paper": {
             "dc_gain_n_per_deg": cal.paper_dc_gain_n_per_deg,
             "time_constant_s": cal.paper_time_constant_s,
         },
     }
+    _identify_warnings(out)
     if as_json:
         print_json(out)
         return
@@ -565,8 +615,16 @@ def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: b
     )
 
 
+def given(ctx: typer.Context, *names: str) -> list[str]:
+    """The options among ``names`` that were typed on the command line, as ``--name``."""
+    typed = [n for n in names if getattr(ctx.get_parameter_source(n), "name", "") == "COMMANDLINE"]
+    options = {p.name: p.opts[0] for p in ctx.command.params}
+    return [options.get(n, n) for n in typed]
+
+
 @app.command()
 def identify(
+    ctx: typer.Context,
     file: str | None = typer.Argument(None, help="CSV log: time or sample, servo, force."),
     na: int = typer.Option(2, help="Denominator order."),
     nb: int = typer.Option(2, help="Numerator order."),
@@ -589,8 +647,20 @@ def identify(
     if backend is not None:
         if file is not None or backend != "mujoco":
             fail("--backend mujoco identifies in simulation; give either it or a CSV log")
+        log_only = given(ctx, "na", "nb", "nk", "method", "forgetting", "contact_threshold", "dt")
+        if log_only:
+            fail(
+                f"{', '.join(log_only)}: options for a CSV log, found with --backend mujoco "
+                "(which identifies ARX(2, 2, 1) by RLS, the campaign's model); leave them out"
+            )
         _identify_in_simulation(object_name, finger, seed, as_json)
         return
+    simulation_only = given(ctx, "object_name", "finger", "seed")
+    if simulation_only:
+        fail(
+            f"{', '.join(simulation_only)}: options of --backend mujoco, found with a CSV log; "
+            "leave them out, or add --backend mujoco instead of the log"
+        )
 
     def job() -> dict[str, Any]:
         if file is None:
@@ -619,9 +689,12 @@ def identify(
                 "simulation": model.fit_percent(u, y, "simulation"),
                 "one_step": model.fit_percent(u, y, "one_step"),
             },
+            "fit_data": "the log",
+            "dt_assumed": log.dt_assumed,
         }
 
     out = run_or_fail(job)
+    _identify_warnings(out)
     if as_json:
         print_json(out)
         return
@@ -637,6 +710,28 @@ def identify(
     )
     fp = out["fit_percent"]
     console.print(f"fit: simulation {fp['simulation']:.1f} %, one-step {fp['one_step']:.1f} %")
+
+
+def _identify_warnings(out: dict[str, Any]) -> None:
+    """Warn on stderr about an assumed period and a model that explains its data poorly."""
+    from graspilc.campaign import WARN_FIT_PERCENT
+
+    if out.get("dt_assumed"):
+        err_console.print(
+            f"[yellow]warning:[/] the log has a sample index and no time column: dt = "
+            f"{out['dt']} s assumed (the hand's period); give --dt if it was sampled otherwise",
+            highlight=False,
+            soft_wrap=True,
+        )
+    fit = out["fit_percent"]["simulation"]
+    if fit is not None and fit < WARN_FIT_PERCENT:
+        err_console.print(
+            f"[yellow]warning:[/] the model explains {out['fit_data']} only {fit:.0f} % "
+            f"(simulation fit < {WARN_FIT_PERCENT:.0f} %): the force did not follow the servo "
+            "well; check the log, or try other orders (--na, --nb, --nk)",
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 # --- graspilc runs: list | show | export (graspilc.store) ---
@@ -808,6 +903,7 @@ def view(
     object with the stored force and reference drawn beside it.
     """
     import os
+    from pathlib import Path
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     if film is not None:
@@ -824,9 +920,17 @@ def view(
             every,
         )
         return
-    from graspilc.hands.mujoco import render_grasp
+    if not 1 <= frames <= 1000:
+        fail(f"--frames: expected 1 to 1000 frames, found {frames}")
+    if Path(out).exists() and not Path(out).is_dir():
+        fail(f"--out: expected a folder for the frames, found the file {out}; give a folder")
 
-    files = run_or_fail(lambda: render_grasp(out, object_name, n_frames=frames))
+    def job() -> list[Any]:
+        from graspilc.hands.mujoco import render_grasp
+
+        return render_grasp(out, object_name, n_frames=frames)
+
+    files = run_or_fail(job)
     console.print(f"wrote {len(files)} frames to {out}/ (last: {files[-1].name})")
 
 
@@ -1218,6 +1322,13 @@ def simulate(
     laws = ("paper", "p-type", "norm-optimal", "none")
     if law not in laws:
         fail(f"--law: expected one of {', '.join(laws)}, found {law!r}")
+    check_range("--runs", runs, 1, 10000)
+    check_range("--iterations", iterations, 0, 1000)
+    check_range("--samples", samples, 10, 2000)
+    check_range("--rise-s", rise_s, 0, 60, " s")
+    check_range("--reference-n", reference_n, 0, 19.62, " N")
+    check_range("--plant-gain", plant_gain, 1e-3, 1e3)
+    check_range("--seed", seed, 0, 2**63 - 1)
     result = run_or_fail(
         lambda: study(
             plant_num=floats(plant_num, "--plant-num"),

@@ -63,7 +63,7 @@ class CampaignConfig(BaseModel):
     input_weight: float = Field(0.0, ge=0, le=1e6, description="norm-optimal ρ")
     step_weight: float = Field(1e-3, gt=0, le=1e6, description="norm-optimal λ")
     poles: list[float] = Field(default_factory=lambda: [-3.0, -3.0], min_length=1)
-    delay: int = Field(1, ge=0, le=10, description="extra samples of delay in T")
+    delay: int = Field(1, ge=0, le=20, description="extra samples of delay in T")
     rise_s: float = Field(0.5, gt=0, le=60, description="rise time of the force reference (s)")
     reference_n: float | None = Field(None, gt=0, le=19.62, description="None: per object")
     noise_n: float | None = Field(

@@ -49,11 +49,29 @@ def make_tf(num: Poly, den: Poly, dt: float) -> control.TransferFunction:
     dt : float
         Sample period (s).
     """
-    n, d = trim(num), trim(den)
+    raw = {
+        "numerator": np.atleast_1d(np.asarray(num, float)),
+        "denominator": np.atleast_1d(np.asarray(den, float)),
+    }
+    for name, p in raw.items():
+        if p.ndim != 1 or p.size == 0:
+            raise DesignError(
+                f"expected the {name} as a list of coefficients in descending powers of z, "
+                f"found {p.tolist()}; give at least one number"
+            )
+        if not np.all(np.isfinite(p)):
+            raise DesignError(
+                f"expected finite coefficients, found the {name} {p.tolist()}; "
+                "give ordinary numbers (no nan or inf)"
+            )
+    if isinstance(dt, bool) or not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        raise DesignError(
+            f"expected a sample period dt > 0 s (finite), found {dt!r}; give the period the "
+            "samples were taken at, e.g. 0.0568"
+        )
+    n, d = trim(raw["numerator"]), trim(raw["denominator"])
     if not np.any(d):
         raise DesignError("expected a non-zero denominator polynomial, found all zeros")
-    if not np.all(np.isfinite(n)) or not np.all(np.isfinite(d)):
-        raise DesignError(f"expected finite coefficients, found num={n}, den={d}")
     return control.TransferFunction(n / d[0], d / d[0], dt)
 
 

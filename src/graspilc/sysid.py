@@ -381,6 +381,8 @@ class GraspLog:
     servo_deg: Array
     force_n: Array
     dt: float
+    dt_assumed: bool = False
+    """True when the log has a sample index and no ``dt`` was given (the hand's period)."""
 
 
 def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
@@ -398,8 +400,11 @@ def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
         NaN or infinite values, or non-uniform sampling (more than 5 % jitter).
     """
     p = Path(path)
-    if dt is not None and not dt > 0:
-        raise DataError(f"expected a positive sample period in seconds, found dt = {dt}")
+    if dt is not None and not (math.isfinite(dt) and dt > 0):
+        raise DataError(
+            f"expected a positive sample period in seconds (finite), found dt = {dt}; "
+            "give the period the log was sampled at, e.g. --dt 0.0568"
+        )
     try:
         text = p.read_text(encoding="utf-8-sig")
     except OSError as exc:
@@ -472,4 +477,5 @@ def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
         if np.any(steps != 1):
             raise DataError(f"{p}: expected consecutive sample indices, found a gap or repeat")
         period = SAMPLE_PERIOD_S if dt is None else dt
-    return GraspLog(servo_deg=data[:, 1], force_n=data[:, 2], dt=period)
+    assumed = i_time is None and dt is None
+    return GraspLog(servo_deg=data[:, 1], force_n=data[:, 2], dt=period, dt_assumed=assumed)

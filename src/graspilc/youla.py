@@ -20,7 +20,6 @@ ones the algebra implies (for instance between a plant pole and ``Td - Tn``).
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,6 +47,10 @@ UNIT_CIRCLE_MARGIN = 1e-9
 """A pole with |z| >= 1 - margin counts as unstable (marginal poles included)."""
 
 
+MAX_DELAY = 20
+"""Most samples of extra delay a target may have (1.1 s at the hand's 0.0568 s)."""
+
+
 def target_from_poles(
     poles_s: npt.ArrayLike, dt: float, delay: int = 1
 ) -> control.TransferFunction:
@@ -62,8 +65,19 @@ def target_from_poles(
     delay : int
         Extra samples of delay (>= 0); one makes the paper's C strictly proper.
     """
-    if delay < 0:
-        raise DesignError(f"expected a delay of 0 or more samples, found {delay}")
+    if isinstance(delay, bool) or not 0 <= delay <= MAX_DELAY:
+        raise DesignError(
+            f"expected a delay of 0 to {MAX_DELAY} samples, found {delay}; a longer delay "
+            f"puts a root of multiplicity > {MAX_DELAY} at z = 0, which no root finder "
+            f"resolves (the design's stability checks would be wrong); give --delay {MAX_DELAY} "
+            "or less"
+        )
+    p = np.atleast_1d(np.asarray(poles_s, dtype=complex))
+    if p.size == 0 or not np.all(np.isfinite(p)) or np.any(p.real >= 0):
+        raise DesignError(
+            f"expected one or more finite continuous poles in the left half plane (rad/s), "
+            f"found {(p.real if not np.any(p.imag) else p).tolist()}; give e.g. --poles=-3,-3"
+        )
     num, den, _ = parts(zoh(poles_s, dt))
     return make_tf(num, np.concatenate([den, np.zeros(delay)]), dt)
 
@@ -174,17 +188,58 @@ def internal_stability(
     return out
 
 
+MARGIN_GRID = 20001
+"""Frequencies of the grid on which the margins' crossovers are bracketed."""
+
+
+def _crossings(f: Any, w: Array) -> list[float]:
+    """Frequencies where the real function ``f`` of ω changes sign, refined by bisection."""
+    from scipy.optimize import brentq
+
+    v = f(w)
+    out = []
+    for k in np.flatnonzero(np.sign(v[:-1]) * np.sign(v[1:]) < 0):
+        out.append(float(brentq(f, w[k], w[k + 1], xtol=1e-12)))
+    out += [float(x) for x in w[v == 0]]
+    return out
+
+
 def margins(P: control.TransferFunction, C: control.TransferFunction) -> Margins:
-    """Gain margin (absolute), phase margin (degrees) and crossovers (rad/s) of P·C."""
+    """Gain margin (absolute), phase margin (degrees) and crossovers (rad/s) of P·C.
+
+    Crossovers are bracketed on a dense grid from 0 to the Nyquist frequency π/dt and
+    refined by bisection; the Nyquist frequency itself counts as a phase crossover when
+    the loop is negative real there (python-control misses that one). The gain margin
+    is the smallest ``1/|PC|`` over phase crossovers (inf: none), the phase margin the
+    smallest ``180° + ∠PC`` over gain crossovers (inf: none).
+    """
     pn, pd, dt = parts(P)
     cn, cd, _ = parts(C)
-    loop = make_tf(np.polymul(pn, cn), np.polymul(pd, cd), dt)
-    with warnings.catch_warnings():
-        # python-control falls back to its frequency-response method near crossovers it
-        # cannot resolve from polynomials; the fallback is what we want, silently.
-        warnings.simplefilter("ignore", UserWarning)
-        gm, pm, _, wpc, wgc, _ = control.stability_margins(loop)
-    return Margins(float(gm), float(pm), float(wgc), float(wpc))
+    num, den = np.polymul(pn, cn), np.polymul(pd, cd)
+
+    def loop(w: npt.ArrayLike) -> npt.NDArray[np.complex128]:
+        z = np.exp(1j * np.asarray(w, dtype=float) * dt)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.asarray(np.polyval(num, z) / np.polyval(den, z), dtype=np.complex128)
+
+    nyquist = np.pi / dt
+    w = np.linspace(0.0, nyquist, MARGIN_GRID)[1:]  # z = 1 is the integrator's pole
+    phase_cross = [x for x in _crossings(lambda x: loop(x).imag, w[:-1]) if loop(x).real < 0]
+    if np.isfinite(loop(nyquist)) and loop(nyquist).real < 0:
+        phase_cross.append(nyquist)
+    gain_cross = _crossings(lambda x: np.abs(loop(x)) - 1.0, w)
+    gm, wpc = float("inf"), float("nan")
+    for x in phase_cross:
+        g = 1.0 / float(np.abs(loop(x)))
+        if g < gm:
+            gm, wpc = g, x
+    pm, wgc = float("inf"), float("nan")
+    for x in gain_cross:
+        m = float(np.degrees(np.angle(loop(x)))) + 180.0
+        m = (m + 180.0) % 360.0 - 180.0
+        if abs(m) < abs(pm):
+            pm, wgc = m, x
+    return Margins(gm, pm, wgc, wpc)
 
 
 def _check_periods(**systems: control.TransferFunction | None) -> float:
@@ -195,7 +250,7 @@ def _check_periods(**systems: control.TransferFunction | None) -> float:
     if bad:
         raise DesignError(
             f"expected discrete systems with a sample period in seconds, found dt {bad}; "
-            "build them with the period, e.g. control.tf(num, den, 0.0568)"
+            "give the sample period (--dt 0.0568, or control.tf(num, den, 0.0568))"
         )
     periods = {k: float(d) for k, d in given.items()}
     if len(set(periods.values())) > 1:
@@ -255,6 +310,19 @@ def design(
         not internally stable.
     """
     dt = _check_periods(P=P, T=T, Co=Co)
+    for name, G, hint in (("plant P", P, "--plant-num"), ("target T", T, "--target-num")):
+        g_num, g_den, _ = parts(G)
+        if not np.any(g_num):
+            raise DesignError(
+                f"the {name} is zero (numerator {g_num.tolist()}): no force would follow; "
+                f"give its numerator coefficients ({hint}), descending powers of z"
+            )
+        if g_num.size > g_den.size:
+            raise DesignError(
+                f"the {name} is improper: numerator degree {g_num.size - 1} above denominator "
+                f"degree {g_den.size - 1} (it would answer before it is driven); give a "
+                "denominator of at least the numerator's degree, descending powers of z"
+            )
     pn, pd = cancel(*parts(P)[:2])
     tn, td = cancel(*parts(T)[:2])
     P = make_tf(pn, pd, dt)
@@ -330,8 +398,12 @@ def design(
         raise DesignError(
             "the loop is not internally stable: largest pole magnitudes "
             + ", ".join(f"{k}: {v:.4g}" for k, v in unstable_maps.items())
-            + "; with an unstable plant the target must keep the plant's unstable poles "
-            "as zeros of 1 - T, choose another target or Co"
+            + (
+                "; with an unstable plant the target must keep the plant's unstable poles "
+                "as zeros of 1 - T, choose another target or Co"
+                if unstable_p.size
+                else "; choose another target (other --poles, less --delay) or Co"
+            )
         )
     integral = bool(np.any(np.abs(roots(c_den) - 1.0) < 1e-6))
     return Design(

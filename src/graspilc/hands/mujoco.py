@@ -13,16 +13,25 @@ offscreen.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import numpy.typing as npt
 
 from graspilc.errors import ConfigError, HandError
+
+try:  # MuJoCo loads the OpenGL back end MUJOCO_GL names when it is imported
+    import mujoco
+except (ImportError, AttributeError, RuntimeError, OSError) as _exc:
+    raise HandError(
+        f"cannot load MuJoCo with MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r} ({_exc}); "
+        "unset MUJOCO_GL, or set MUJOCO_GL=egl or MUJOCO_GL=osmesa with libegl1 or "
+        "libosmesa6 installed"
+    ) from _exc
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLimits
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, read_force
 from graspilc.hands.parameters import HandParameters, apply_parameters
