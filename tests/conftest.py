@@ -17,6 +17,15 @@ from graspilc.youla import Design, design, target_from_poles
 DT = 0.0568
 
 
+@pytest.fixture(autouse=True)
+def _outside_the_repository(
+    tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each test runs in a folder of its own: a store or MuJoCo's MUJOCO_LOG.TXT written to
+    the current folder never lands in the repository."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+
+
 @pytest.fixture(scope="session")
 def paper_plant() -> control.TransferFunction:
     return make_tf([0.7902, 0.6208], [1, -0.9748, 0.3442], DT)

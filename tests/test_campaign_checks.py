@@ -274,3 +274,8 @@ def test_refused_finger_is_warned_on_the_command_line(tmp_path):
     out = json.loads(result.stdout)
     assert "index" in out["objects"]["spool"]["refused"]
     assert "warning: index refused on the spool" in " ".join(result.stderr.split())
+
+
+def test_tests_run_outside_the_repository():
+    root = Path(__file__).resolve().parents[1]
+    assert root not in [Path.cwd(), *Path.cwd().parents]

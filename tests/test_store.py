@@ -466,13 +466,25 @@ def test_cli_list_json_and_table(filled: tuple[Path, int]) -> None:
     result = runner.invoke(app, ["runs", "list", "--store", str(path), "--json"])
     assert result.exit_code == 0, result.output
     [row] = json.loads(result.stdout)
-    assert set(row) == {"id", "status", "created", "objects", "iterations_done"}
+    assert set(row) == {
+        "id",
+        "status",
+        "process",
+        "created",
+        "objects",
+        "iterations_done",
+        "grasps_done",
+        "grasps_planned",
+    }
     assert (row["id"], row["status"], row["objects"], row["iterations_done"]) == (
         cid,
         "finished",
         list(OBJECTS),
         len(plan()),
     )
+    # A grasp is one (object, run, iteration), whatever the fingers; no process runs it.
+    assert row["grasps_done"] == len({(k.object, k.run, k.iteration) for k in plan()})
+    assert row["process"] is None
     table = runner.invoke(app, ["runs", "list", "--store", str(path)])
     assert table.exit_code == 0 and "finished" in table.stdout and "spool, ball" in table.stdout
 

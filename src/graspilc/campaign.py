@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, wait
+from contextlib import ExitStack, suppress
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -34,6 +35,7 @@ from graspilc.errors import (
     GraspilcError,
     HandError,
     IdentificationError,
+    StoreError,
 )
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Hand
 from graspilc.lti import make_tf, parts, relative_degree
@@ -733,9 +735,14 @@ def _states(store: Store, job: Job, plan: ObjectPlan, run: int) -> list[RunState
 
 
 def _ended(store: Store, job: Job, exc: BaseException) -> str:
-    """Record how a campaign ended on ``exc``; returns the message."""
-    lost = isinstance(exc, KeyboardInterrupt | HandError)
-    store.set_status(job.cid, "interrupted" if lost else "failed")
+    """Record how a campaign ended on ``exc``; returns the message.
+
+    Ctrl+C, a lost hand and a store that cannot be written (a full disk) interrupt it:
+    it resumes where it stopped. If even the status cannot be written, it stays.
+    """
+    lost = isinstance(exc, KeyboardInterrupt | HandError | StoreError)
+    with suppress(StoreError):  # the store refuses writes (a full disk): the grasps are intact
+        store.set_status(job.cid, "interrupted" if lost else "failed")
     return str(exc) or type(exc).__name__
 
 
@@ -782,9 +789,12 @@ def execute_jobs(
             f"on {pool.where}; give --workers 1"
         )
     tally = _Tally(progress, sum(j.grasps for j in jobs))
-    if pool is None:
-        return _execute_here(store, jobs, tally, hand_factory, keep_going)
-    return _Scheduler(store, jobs, tally, hand_factory, pool, keep_going).run()
+    with ExitStack() as held:  # one process runs a campaign: a second one is refused
+        for job in jobs:
+            held.enter_context(store.hold(job.cid))
+        if pool is None:
+            return _execute_here(store, jobs, tally, hand_factory, keep_going)
+        return _Scheduler(store, jobs, tally, hand_factory, pool, keep_going).run()
 
 
 def _execute_here(
@@ -1001,13 +1011,17 @@ def start(
     progress: Progress | None = None,
     hand_factory: HandFactory = make_hand,
     pool: Pool | None = None,
+    created: Callable[[int], None] | None = None,
 ) -> int:
     """Check the configuration, then create a campaign in the store, run it, return its id.
 
-    A configuration :func:`check` refuses leaves the store unchanged.
+    A configuration :func:`check` refuses leaves the store unchanged. ``created`` is
+    told the new id before the first grasp (to say which campaign to resume).
     """
     check(config)
     cid = store.create_campaign(config.model_dump(), seed=config.seed)
+    if created is not None:
+        created(cid)
     execute(store, cid, config, progress, hand_factory, pool)
     return cid
 
@@ -1051,9 +1065,10 @@ def resume(
     if changes:
         config = make_config(info.config | changes, f"campaign {cid}")
     check(config)
-    if changes:
-        store.set_config(cid, config.model_dump())
-    execute(store, cid, config, progress, hand_factory, pool)
+    with store.hold(cid):  # a campaign another process runs is refused before any write
+        if changes:
+            store.set_config(cid, config.model_dump())
+        execute(store, cid, config, progress, hand_factory, pool)
     return config
 
 

@@ -328,6 +328,7 @@ def run(
 
         display = live_display(progress, err_console)
     path = store or DEFAULT_STORE_PATH
+    started: list[int] = [] if resume_id is None else [resume_id]
 
     def job() -> dict[str, Any]:
         if resume_id is not None:
@@ -358,16 +359,30 @@ def run(
             cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
         campaign.check(cfg)  # before the store is opened: a refusal writes nothing
         with pool_for(cfg.backend, workers, scheduler) as pool, Store(path) as db, display:
-            cid = campaign.start(cfg, db, tick, pool=pool)
+            cid = campaign.start(cfg, db, tick, pool=pool, created=started.append)
             return campaign.summary(db, cid)
 
+    def job_naming_the_campaign() -> dict[str, Any]:
+        from graspilc.errors import HandError, StoreError
+
+        try:
+            return job()
+        except (HandError, StoreError) as exc:  # resumable: say which campaign to resume
+            if resume_id is not None or not started:
+                raise
+            raise type(exc)(
+                f"{exc}\ncampaign {started[0]} keeps every grasp stored so far; "
+                f"`graspilc run --resume {started[0]} --store {path}` continues it"
+            ) from None
+
     try:
-        out = run_or_fail(job)
+        out = run_or_fail(job_naming_the_campaign)
     except KeyboardInterrupt:
+        cid_text = str(started[0]) if started else "ID"
         err_console.print(
-            "interrupted: the hand was released; continue with "
-            f"`graspilc run --resume ID --store {path}` (`graspilc runs list --store {path}` "
-            "shows the id)",
+            f"interrupted: the hand was released; continue with "
+            f"`graspilc run --resume {cid_text} --store {path}`"
+            + ("" if started else f" (`graspilc runs list --store {path}` shows the id)"),
             highlight=False,
             soft_wrap=True,
         )
@@ -744,7 +759,7 @@ def _open_store(path: str | None) -> Any:
     """Open an existing store for reading, or exit 2 with the reason."""
     from graspilc.store import DEFAULT_STORE_PATH, Store
 
-    return run_or_fail(lambda: Store(path or DEFAULT_STORE_PATH, create=False))
+    return run_or_fail(lambda: Store(path or DEFAULT_STORE_PATH, readonly=True))
 
 
 @runs_app.command("list")
@@ -756,30 +771,44 @@ def runs_list(
     from rich.table import Table
 
     with _open_store(store) as db:
-        campaigns = run_or_fail(db.campaigns)
+        campaigns, holders = run_or_fail(
+            lambda: (cs := db.campaigns(), {c.id: db.holder(c.id) for c in cs})
+        )
     rows = [
         {
             "id": c.id,
             "status": c.status,
+            "process": holders[c.id],
             "created": c.created,
             "objects": list(c.objects),
             "iterations_done": c.iterations_done,
+            "grasps_done": c.grasps_done,
+            "grasps_planned": c.grasps_planned,
         }
         for c in campaigns
     ]
     if as_json:
         print_json(rows)
         return
-    table = Table("id", "status", "created (UTC)", "objects", "iterations done")
+    table = Table("id", "status", "created (UTC)", "objects", "grasps stored")
     for row in rows:
         table.add_row(
             str(row["id"]),
-            row["status"],
+            campaign_state(row["status"], row["process"]),
             row["created"],
             ", ".join(row["objects"]),
-            str(row["iterations_done"]),
+            f"{row['grasps_done']}/{row['grasps_planned']}",
         )
     console.print(table)
+
+
+def campaign_state(status: str, process: str | None) -> str:
+    """A campaign's status as a user reads it: a ``running`` one is live or was killed."""
+    if status != "running":
+        return status
+    if process is None:
+        return "killed while running (resume it: graspilc run --resume ID)"
+    return f"running ({process})"
 
 
 @runs_app.command("show")
@@ -794,16 +823,18 @@ def runs_show(
     from rich.table import Table
 
     with _open_store(store) as db:
-        campaign, stats, runs = run_or_fail(
+        campaign, stats, runs, process = run_or_fail(
             lambda: (
                 db.campaign(campaign_id),
                 db.iteration_stats(campaign_id),
                 db.runs(campaign_id),
+                db.holder(campaign_id),
             )
         )
     data = {
         "id": campaign.id,
         "status": campaign.status,
+        "process": process,
         "created": campaign.created,
         "seed": campaign.seed,
         "version": campaign.version,
@@ -815,7 +846,8 @@ def runs_show(
         print_json(data)
         return
     console.print(
-        f"campaign {campaign.id}: {campaign.status}, created {campaign.created} UTC, "
+        f"campaign {campaign.id}: {campaign_state(campaign.status, process)}, created "
+        f"{campaign.created} UTC, "
         f"seed {campaign.seed}, graspilc {campaign.version}"
     )
     console.print_json(json.dumps(campaign.config))
@@ -846,6 +878,28 @@ def runs_show(
     for r in runs:
         stops.add_row(r.object, r.finger, str(r.run), str(r.iterations), r.stop_reason or "-")
     console.print(stops)
+
+
+@runs_app.command("delete")
+def runs_delete(
+    campaign_id: int = typer.Argument(..., metavar="ID", help=ID_HELP),
+    store: str | None = typer.Option(None, "--store", help=STORE_HELP),
+    yes: bool = typer.Option(False, "--yes", "-y", help="Delete without asking."),
+) -> None:
+    """Delete a campaign and everything stored with it (models, designs, grasps)."""
+    from graspilc.store import DEFAULT_STORE_PATH, Store
+
+    path = store or DEFAULT_STORE_PATH
+    with run_or_fail(lambda: Store(path, create=False)) as db:
+        info = run_or_fail(lambda: db.campaign(campaign_id))
+        what = (
+            f"campaign {campaign_id} ({info.status}, created {info.created} UTC, "
+            f"{info.grasps_done} grasps of {', '.join(info.objects) or 'no object'})"
+        )
+        if not yes and not typer.confirm(f"delete {what} from {path}?"):
+            fail(f"not deleted: {what} is kept; give --yes to delete without asking")
+        run_or_fail(lambda: db.delete_campaign(campaign_id))
+    console.print(f"deleted {what} from {path}", highlight=False, soft_wrap=True)
 
 
 @runs_app.command("export")

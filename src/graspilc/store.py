@@ -21,10 +21,15 @@ the stored arrays so a campaign's printed summary can be reproduced from the sto
 from __future__ import annotations
 
 import csv
+import fcntl
+import functools
 import json
+import os
+import socket
 import sqlite3
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import closing
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import closing, contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -47,6 +52,13 @@ tables when it is opened."""
 
 APPLICATION_ID = 0x47494C43
 """``PRAGMA application_id`` marking a SQLite file as a graspilc store ("GILC")."""
+
+WAL_AUTOCHECKPOINT_PAGES = 100
+"""Pages (4 KiB each) the WAL may hold before a commit copies them into the store: the
+WAL of a running campaign stays near 0.4 MB instead of SQLite's default 4 MB."""
+
+JOURNAL_SIZE_LIMIT_BYTES = 1 << 20
+"""A checkpointed WAL is truncated to at most this size, so the disk it takes is bounded."""
 
 CAMPAIGN_STATUSES: tuple[str, ...] = ("running", "finished", "interrupted", "failed")
 """Allowed campaign statuses."""
@@ -431,7 +443,11 @@ class CampaignInfo:
     objects : tuple of str
         Objects with a stored model or run, in the order they were first stored.
     iterations_done : int
-        Number of stored iterations (all objects, fingers and runs).
+        Number of stored iterations (all objects, fingers and runs: one per finger and
+        grasp).
+    grasps_done, grasps_planned : int
+        Grasps stored (one per object, run and iteration, whatever the fingers) and
+        grasps the configuration plans (objects x runs x (last iteration + 1)).
     """
 
     id: int
@@ -442,6 +458,8 @@ class CampaignInfo:
     version: str
     objects: tuple[str, ...]
     iterations_done: int
+    grasps_done: int = 0
+    grasps_planned: int = 0
 
 
 @dataclass(frozen=True)
@@ -525,6 +543,151 @@ Grouped = dict[tuple[str, str], dict[int, dict[int, Iteration]]]
 """Iterations by (object, finger), then run, then iteration."""
 
 
+def _explain_sqlite(exc: sqlite3.Error, path: Path) -> StoreError:
+    """A StoreError saying what a SQLite failure on ``path`` means and what to do."""
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    text = str(exc)
+    if name == "SQLITE_FULL" or "disk is full" in text:
+        why = (
+            f"cannot write to the store {path}: the disk is full ({text}); free space on "
+            "that disk, then continue with `graspilc run --resume ID --store "
+            f"{path}`: every grasp stored before is intact"
+        )
+    elif name.startswith("SQLITE_READONLY") or "readonly" in text:
+        why = (
+            f"cannot write to the store {path}: it is read-only here ({text}: file or folder "
+            "permissions, or read-only media); reading works (`graspilc runs list`); to "
+            "write, copy it to a writable folder or give another --store"
+        )
+    elif (
+        "no such table" in text
+        or "no such column" in text
+        or name
+        in (
+            "SQLITE_CORRUPT",
+            "SQLITE_NOTADB",
+        )
+    ):
+        why = (
+            f"the store {path} is damaged ({text}; expected the tables of store schema "
+            f"{SCHEMA_VERSION}); restore it from a backup, or pass a new path to create a store"
+        )
+    elif name.startswith("SQLITE_BUSY") or name.startswith("SQLITE_LOCKED"):
+        why = (
+            f"the store {path} stayed locked by another process for 30 s ({text}); wait "
+            "for that process to finish, then try again"
+        )
+    elif name.startswith("SQLITE_IOERR") or name == "SQLITE_CANTOPEN":
+        why = (
+            f"cannot read or write the store {path} ({text}); check that its disk is there, "
+            "not full and writable, then try again (or resume the campaign)"
+        )
+    else:
+        why = f"the store {path} failed: {text}; check the file, or restore it from a backup"
+    return StoreError(why)
+
+
+_F = Callable[..., Any]
+
+
+def _sqlite_errors(fn: _F) -> _F:
+    """Wrap a Store method: a SQLite failure becomes a StoreError that says what to do."""
+
+    @functools.wraps(fn)
+    def wrapper(self: Store, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(self, *args, **kwargs)
+        except sqlite3.Error as exc:
+            raise _explain_sqlite(exc, self.path) from exc
+
+    return wrapper
+
+
+def _translating(cls: type[Store]) -> type[Store]:
+    """Class decorator: every public method of the store translates SQLite failures."""
+    for name, value in list(vars(cls).items()):
+        if callable(value) and not name.startswith("_") and name not in ("close",):
+            setattr(cls, name, _sqlite_errors(value))
+    return cls
+
+
+def _read_only(path: Path) -> bool:
+    """Whether this process may not change ``path`` (or create it in its existing folder).
+
+    A missing folder is not read-only: opening the store then fails and says so.
+    """
+    folder = path.parent
+    if path.exists() and not os.access(path, os.W_OK):
+        return True
+    return folder.is_dir() and not os.access(folder, os.W_OK)
+
+
+class _CampaignLock:
+    """An exclusive lock on one campaign, held while a process runs it.
+
+    A lock file beside the store (``STORE.campaign-ID.lock``) holds ``flock``'s exclusive
+    lock and the holder's pid, host and start time. The kernel releases the lock when the
+    process dies (SIGKILL included), so a ``running`` campaign whose lock is free is
+    one whose process died; the file is removed when the lock is released.
+    """
+
+    def __init__(self, store_path: Path, campaign_id: int) -> None:
+        self.path = store_path.with_name(f"{store_path.name}.campaign-{campaign_id}.lock")
+        self.campaign_id = campaign_id
+        self._fd: int | None = None
+
+    def holder(self) -> str | None:
+        """Who holds the lock (pid, host, since), or None if no live process does."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except OSError:
+            return None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "?"
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return None
+        finally:
+            os.close(fd)
+
+    def acquire(self, patience_s: float = 1.0) -> None:
+        """Take the lock, or raise a StoreError naming the process that runs the campaign."""
+        deadline = time.monotonic() + patience_s
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                if time.monotonic() < deadline:  # perhaps a reader's brief shared lock
+                    time.sleep(0.05)
+                    continue
+                raise StoreError(
+                    f"campaign {self.campaign_id} is running in another process "
+                    f"({self.holder() or 'pid unknown'}); one process runs a campaign at a "
+                    "time: wait for it to finish, or stop it (Ctrl+C there) and resume it "
+                    "here"
+                ) from None
+            if os.path.exists(self.path) and os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+                break
+            os.close(fd)  # the file was removed by the holder that released it: retry
+        os.ftruncate(fd, 0)
+        note = f"pid {os.getpid()} on {socket.gethostname()}, since {_utc_now()}"
+        os.pwrite(fd, note.encode() + b"\n", 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Remove the lock file and release the lock (in that order: no one takes a stale one)."""
+        if self._fd is None:
+            return
+        with suppress(OSError):
+            os.unlink(self.path)
+        os.close(self._fd)
+        self._fd = None
+
+
 # --- the store ----------------------------------------------------------------------
 
 
@@ -557,8 +720,9 @@ def _inspect_existing(path: Path) -> bool:
             f"found a SQLite database of another application (application id {app_id:#x}); "
             "pass the path of a store, or a new path to create one"
         )
-    try:
-        uri = f"{path.resolve().as_uri()}?mode=ro"
+    try:  # immutable when no WAL is beside it: SQLite then creates no -shm or -wal file
+        wal = path.with_name(path.name + "-wal").exists()
+        uri = f"{path.resolve().as_uri()}?mode=ro" + ("" if wal else "&immutable=1")
         with closing(sqlite3.connect(uri, uri=True)) as conn:
             version = conn.execute("PRAGMA user_version").fetchone()[0]
             conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
@@ -581,6 +745,7 @@ def _inspect_existing(path: Path) -> bool:
     return False
 
 
+@_translating
 class Store:
     """A graspilc experiment store in one SQLite file.
 
@@ -589,14 +754,20 @@ class Store:
     path : str or Path
         Store file; a new path (or an empty file) creates a fresh store.
     create : bool
-        If False, a missing file is an error instead of a new store (for read-only use).
+        If False, a missing file is an error instead of a new store.
+    readonly : bool
+        Open for reading only: nothing is ever written (a store in a read-only folder
+        or on read-only media reads as any other); writing raises a StoreError.
 
     Raises
     ------
     StoreError
         If the file is not a graspilc store (text, damaged, another application's
-        database) -- the file is then left unchanged -- or was written by a newer
-        graspilc, or cannot be opened.
+        database) -- the file is then left unchanged, with nothing created beside it --
+        or was written by a newer graspilc, or cannot be opened, or cannot be written
+        and ``readonly`` is False. Any SQLite failure later (a full disk, a missing
+        table, ...) is a StoreError that says what happened and what to do; what was
+        committed before stays intact.
 
     Examples
     --------
@@ -604,34 +775,72 @@ class Store:
     ...     cid = store.create_campaign({"objects": ["spool"]}, seed=1)
     """
 
-    def __init__(self, path: str | Path = DEFAULT_STORE_PATH, *, create: bool = True) -> None:
+    def __init__(
+        self,
+        path: str | Path = DEFAULT_STORE_PATH,
+        *,
+        create: bool = True,
+        readonly: bool = False,
+    ) -> None:
         self.path = Path(path)
-        if not create and not self.path.exists():
+        self.readonly = readonly
+        self._held: set[int] = set()
+        if (readonly or not create) and not self.path.exists():
             raise StoreError(
                 f"no store at {self.path}: expected a store file written by a campaign; "
                 "run a campaign first or pass the store's path (--store PATH)"
             )
         fresh = _inspect_existing(self.path)
+        if not readonly and _read_only(self.path):
+            raise StoreError(
+                f"cannot write to the store {self.path}: it is read-only here (file or "
+                "folder permissions, or read-only media); reading works (`graspilc runs "
+                "list`, `runs show`, `report`, `runs export`); to run or resume a campaign, "
+                "copy the store to a writable folder or give another --store"
+            )
         try:
-            self._conn = sqlite3.connect(self.path, timeout=30.0)
+            self._conn = self._connect()
         except sqlite3.Error as exc:
             raise StoreError(
                 f"cannot open store {self.path}: {exc}; check that its folder exists and "
-                "is writable"
+                "is readable"
             ) from exc
         try:
             self._conn.execute("PRAGMA foreign_keys = ON")
+            if readonly:
+                return
             if fresh:
                 self._initialize()
             else:
                 self._migrate()
             self._conn.execute("PRAGMA journal_mode = WAL")
             self._conn.execute("PRAGMA synchronous = FULL")
+            self._conn.execute(f"PRAGMA wal_autocheckpoint = {WAL_AUTOCHECKPOINT_PAGES}")
+            self._conn.execute(f"PRAGMA journal_size_limit = {JOURNAL_SIZE_LIMIT_BYTES}")
         except (sqlite3.Error, StoreError) as exc:
             self._conn.close()
             if isinstance(exc, StoreError):
                 raise
-            raise StoreError(f"cannot prepare store {self.path}: {exc}") from exc
+            raise _explain_sqlite(exc, self.path) from exc
+
+    def _connect(self) -> sqlite3.Connection:
+        """A connection: read-write, or read-only that never writes a byte.
+
+        Read-only where the folder is writable: an ordinary connection with
+        ``query_only`` (SQLite removes its WAL files on close, as after any reader).
+        Where nothing may be written: ``mode=ro``, and ``immutable`` when no WAL file is
+        beside the store (SQLite could not create the shared-memory file, and no
+        process can be writing: it could not create its WAL either).
+        """
+        if not self.readonly:
+            return sqlite3.connect(self.path, timeout=30.0)
+        if not _read_only(self.path):
+            conn = sqlite3.connect(self.path, timeout=30.0)
+            conn.execute("PRAGMA query_only = ON")
+            return conn
+        wal = self.path.with_name(self.path.name + "-wal").exists()
+        uri = f"{self.path.resolve().as_uri()}?mode=ro" + ("" if wal else "&immutable=1")
+        return sqlite3.connect(uri, uri=True, timeout=30.0)
 
     def _initialize(self) -> None:
         """Create the schema in one transaction (a second creator waits, then skips)."""
@@ -685,6 +894,75 @@ class Store:
     def close(self) -> None:
         """Close the connection; every saved iteration is already committed."""
         self._conn.close()
+
+    # --- campaign locks -------------------------------------------------------------
+
+    @contextmanager
+    def hold(self, campaign_id: int) -> Iterator[None]:
+        """Hold campaign ``campaign_id``'s lock while it runs: one process at a time.
+
+        Raises
+        ------
+        StoreError
+            Another live process holds it (the message names its pid and host).
+        """
+        self._require_campaign(campaign_id)
+        if campaign_id in self._held:  # this store already holds it (a resume, then run)
+            yield
+            return
+        lock = _CampaignLock(self.path, campaign_id)
+        try:
+            lock.acquire()
+        except OSError as exc:
+            if isinstance(exc, StoreError):
+                raise
+            raise StoreError(
+                f"cannot create the lock file {lock.path} of campaign {campaign_id}: "
+                f"{exc.strerror}; the store's folder must be writable to run a campaign"
+            ) from exc
+        self._held.add(campaign_id)
+        try:
+            yield
+        finally:
+            self._held.discard(campaign_id)
+            lock.release()
+
+    def holder(self, campaign_id: int) -> str | None:
+        """The live process running a campaign (pid, host, since), or None.
+
+        A campaign stored as ``running`` with no holder was killed: resume it.
+        """
+        return _CampaignLock(self.path, campaign_id).holder()
+
+    def delete_campaign(self, campaign_id: int) -> None:
+        """Delete a campaign and everything stored with it, in one transaction.
+
+        Raises
+        ------
+        StoreError
+            The campaign does not exist, is running in a live process, or is a sample of
+            a tolerance study (delete it with its study).
+        """
+        self._require_campaign(campaign_id)
+        who = self.holder(campaign_id)
+        if who is not None:
+            raise StoreError(
+                f"campaign {campaign_id} is running ({who}); stop it first (Ctrl+C there), "
+                "then delete it"
+            )
+        if self._has_studies():
+            study = self._conn.execute(
+                "SELECT study_id FROM study_samples WHERE campaign_id = ?", (campaign_id,)
+            ).fetchone()
+            if study is not None:
+                raise StoreError(
+                    f"campaign {campaign_id} is a sample of study {study[0]}; a study keeps "
+                    "all its samples: leave it, or delete the whole store"
+                )
+        with self._conn:
+            for table in ("iterations", "runs", "designs", "models"):
+                self._conn.execute(f"DELETE FROM {table} WHERE campaign_id = ?", (campaign_id,))
+            self._conn.execute("DELETE FROM campaigns WHERE id = ?", (campaign_id,))
 
     def __enter__(self) -> Store:
         return self
@@ -758,12 +1036,14 @@ class Store:
     def _campaigns(self, where: str, params: tuple[Any, ...]) -> list[CampaignInfo]:
         rows = self._conn.execute(
             "SELECT id, created, status, config, seed, version, "
-            "(SELECT COUNT(*) FROM iterations i WHERE i.campaign_id = c.id) "
+            "(SELECT COUNT(*) FROM iterations i WHERE i.campaign_id = c.id), "
+            "(SELECT COUNT(*) FROM (SELECT DISTINCT object, run, iteration FROM iterations i "
+            "WHERE i.campaign_id = c.id)) "
             f"FROM campaigns c {where} ORDER BY created DESC, id DESC",
             params,
         ).fetchall()
         result = []
-        for cid, created, status, config, seed, version, done in rows:
+        for cid, created, status, config, seed, version, done, grasps in rows:
             objects = (
                 self._conn.execute(
                     "SELECT object FROM models WHERE campaign_id = ? ORDER BY rowid", (cid,)
@@ -782,6 +1062,8 @@ class Store:
                     version=version,
                     objects=tuple(dict.fromkeys(o for (o,) in objects)),
                     iterations_done=done,
+                    grasps_done=grasps,
+                    grasps_planned=_planned(json.loads(config)),
                 )
             )
         return result
@@ -1299,7 +1581,8 @@ class Store:
         campaign_id : int
             Campaign to export.
         path : str or Path
-            Output file (overwritten).
+            Output file (overwritten only once the export is complete; missing folders
+            are created, as for a report).
         format : {"csv", "parquet"}
             ``parquet`` needs the optional dependency pyarrow.
 
@@ -1318,10 +1601,11 @@ class Store:
             raise StoreError(f"export format: expected 'csv' or 'parquet', found {format!r}")
         self._require_campaign(campaign_id)
         try:
-            if format == "csv":
-                self._export_csv(campaign_id, path)
-            else:
-                self._export_parquet(campaign_id, path)
+            with written_atomically(path) as partial:
+                if format == "csv":
+                    self._export_csv(campaign_id, partial)
+                else:
+                    self._export_parquet(campaign_id, partial)
         except OSError as exc:
             if isinstance(exc, StoreError):
                 raise
@@ -1349,7 +1633,7 @@ class Store:
             raise StoreError(
                 "parquet export needs pyarrow, which is not installed: "
                 "pip install pyarrow (or pip install 'graspilc[parquet]'), "
-                "or export with format='csv'"
+                "or export as CSV (--format csv)"
             ) from exc
         types = [pa.int64(), pa.string(), pa.string(), pa.int64(), pa.int64(), pa.int64()]
         types += [pa.float64()] * len(ARRAY_FIELDS) + [pa.string()]
@@ -1357,6 +1641,30 @@ class Store:
         columns = list(zip(*self._export_rows(campaign_id), strict=True))
         columns = columns or [() for _ in EXPORT_COLUMNS]
         pq.write_table(pa.table([list(c) for c in columns], schema=schema), path)
+
+
+def _planned(config: Mapping[str, Any]) -> int:
+    """Grasps a stored configuration plans: objects x runs x (last iteration + 1)."""
+    try:
+        return len(config["objects"]) * int(config["runs"]) * (int(config["iterations"]) + 1)
+    except (KeyError, TypeError, ValueError):
+        return 0
+
+
+@contextmanager
+def written_atomically(path: Path) -> Iterator[Path]:
+    """A temporary file beside ``path`` that replaces it only if the block succeeds.
+
+    A failed export (a full disk, a damaged array) then leaves neither a partial file
+    nor a changed old one. Missing folders of ``path`` are created.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.stem}.partial{path.suffix}")  # savemat keeps .mat
+    try:
+        yield partial
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def _check_campaign_status(status: str) -> None:

@@ -266,7 +266,7 @@ class BoardLogic:
         self._tx_seq = (self._tx_seq + 1) & 0xFFFF
 
     def _reject(self, code: p.FaultCode, detail: int) -> None:
-        self._rx_errors += 1
+        self._rx_errors = (self._rx_errors + 1) & 0xFFFF  # a uint16 on the board: it wraps
         self._rx_error = True
         self._send(M.FAULT, int(code), self._rx_errors if code is p.FaultCode.BAD_FRAME else detail)
 

@@ -487,6 +487,9 @@ class SerialHand(Hand):
 
     def _require_port(self) -> serial.SerialBase:
         if self._port is None:
+            lost = getattr(self, "_lost", None)
+            if lost is not None:  # say why it closed, not only that it is closed
+                raise HandError(lost)
             raise HandError(
                 f"expected an open link to the hand on {self.port_name}, found it closed; "
                 "open a new SerialHand"
@@ -501,11 +504,12 @@ class SerialHand(Hand):
         state = "released" if released else (
             "NOT confirmed released (the board's watchdog opens it within its timeout)"
         )  # fmt: skip
-        return HandError(
+        self._lost = (
             f"expected telemetry from the hand on {self.port_name}, found the link lost: "
             f"{reason}; the hand was {state}. Check the cable and power, then run "
             f"`graspilc hand check --port {self.port_name}`"
         )
+        return HandError(self._lost)
 
     def _try_release(self) -> bool:
         """One quick attempt to release, never raising: for the error paths."""
