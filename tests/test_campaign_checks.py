@@ -50,7 +50,7 @@ BAD_RUNS = [
     (["--seed", "99999999999999999999999"], "seed: Input should be less than or equal to"),
     (["--gain", "1e300"], "gain: Input should be less than or equal to 10"),
     (["--gain", "0.5", "--law", "none"], "norm-optimal and none have no gain"),
-    (["--cutoff-hz", "nan"], "cutoff_hz: Input should be a finite number"),
+    (["--cutoff-hz", "nan"], "Input should be a finite number (found nan)"),
     (["--no-filter", "--cutoff-hz", "1"], "--cutoff-hz or --no-filter, not both"),
     (["--resume", "3"], "no store at graspilc.sqlite"),
 ]

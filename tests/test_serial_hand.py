@@ -141,7 +141,8 @@ def test_disconnect_mid_trial_raises_and_the_board_opens_the_hand() -> None:
         assert emu.join(2.0)  # the emulated board's watchdog opened the hand and it stopped
         np.testing.assert_array_equal(emu.applied_deg[-1], np.zeros(5))
         assert emu.hand.released == 1  # type: ignore[attr-defined]
-        with pytest.raises(HandError, match="found it closed; open a new SerialHand"):
+        # Later calls say why the link is gone, not only that it is closed.
+        with pytest.raises(HandError, match=r"found the link lost: .*graspilc hand check"):
             hand.step(np.zeros(5))
 
 

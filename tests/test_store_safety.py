@@ -85,7 +85,7 @@ def read_only(tmp_path: Path) -> Iterator[tuple[Path, Path]]:
         subprocess.run(["umount", str(view)], check=False)
 
 
-def test_a_store_in_a_read_only_folder_reads_and_refuses_writes(read_only, tmp_path, monkeypatch):
+def test_a_store_in_a_read_only_folder_reads_and_refuses_writes(read_only, tmp_path):
     folder, view = read_only
     small_store(folder / "graspilc.sqlite")
     if view == folder:
@@ -93,8 +93,8 @@ def test_a_store_in_a_read_only_folder_reads_and_refuses_writes(read_only, tmp_p
     with pytest.raises(OSError):
         (view / "probe").write_text("x")  # really read-only
     before = snapshot(view)
-    monkeypatch.chdir(view)
-    listed = runner.invoke(app, ["runs", "list", "--json"])
+    store = ["--store", str(view / "graspilc.sqlite")]
+    listed = runner.invoke(app, ["runs", "list", "--json", *store])
     assert listed.exit_code == 0, listed.output
     (row,) = json.loads(listed.stdout)
     assert (row["id"], row["status"], row["grasps_done"], row["grasps_planned"]) == (
@@ -103,19 +103,19 @@ def test_a_store_in_a_read_only_folder_reads_and_refuses_writes(read_only, tmp_p
         6,
         6,
     )
-    shown = runner.invoke(app, ["runs", "show", "1", "--json"])
+    shown = runner.invoke(app, ["runs", "show", "1", "--json", *store])
     assert shown.exit_code == 0, shown.output
     assert len(json.loads(shown.stdout)["error_norm"]) == 3
     out = tmp_path / "out"
-    exported = runner.invoke(app, ["runs", "export", "1", "--out", str(out / "c.csv")])
+    exported = runner.invoke(app, ["runs", "export", "1", "--out", str(out / "c.csv"), *store])
     assert exported.exit_code == 0, exported.output
     assert len((out / "c.csv").read_text().splitlines()) == 1 + 6 * 90
-    reported = runner.invoke(app, ["report", "1", "--out", str(out / "report")])
+    reported = runner.invoke(app, ["report", "1", "--out", str(out / "report"), *store])
     assert reported.exit_code == 0, reported.output
-    text = refused(["run", "--resume", "1", "--iterations", "3"], "it is read-only here")
+    text = refused(["run", "--resume", "1", "--iterations", "3", *store], "it is read-only here")
     assert "reading works" in text
-    refused(["run", "--backend", "lti", "--object", "spool"], "it is read-only here")
-    refused(["runs", "delete", "1", "--yes"], "it is read-only here")
+    refused(["run", "--backend", "lti", "--object", "spool", *store], "it is read-only here")
+    refused(["runs", "delete", "1", "--yes", *store], "it is read-only here")
     assert snapshot(view) == before  # nothing created, nothing changed
 
 
@@ -172,7 +172,7 @@ def test_the_wal_stays_bounded_during_a_long_campaign(tmp_path):
         cid = campaign.start(cfg, db, measure)
         store_bytes = path.stat().st_size
         assert len(sizes) == len(db.done(cid)) > 250  # one size after each stored grasp
-    assert store_bytes > 2_000_000  # far more than SQLite's default 4 MB WAL would keep small
+    assert store_bytes > 2_000_000
     assert max(sizes) < 0.6e6 < JOURNAL_SIZE_LIMIT_BYTES  # ~100 pages of 4 KiB
     assert not wal.exists()  # closed cleanly: checkpointed and removed
 
