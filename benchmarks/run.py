@@ -580,18 +580,19 @@ def run_campaign(config: CampaignConfig) -> dict[str, Any]:
     return {"campaign_status": summary["status"], "wall_s": wall, "objects": objects}
 
 
-def tuning_score(result: dict[str, Any]) -> tuple[float, int]:
+def tuning_score(result: dict[str, Any]) -> tuple[float, int, list[str]]:
     """Mean over objects of the mean error norm at iterations 2.. relative to iteration 0
-    (NaN when an iteration had no ok run), and the number of failed (faulted) grasps."""
-    scores, failed = [], 0
-    for o in result["objects"].values():
+    (NaN when an iteration had no ok run), the number of failed (faulted) grasps, and the
+    objects the finger was refused on (its identified model fit too poorly: no score)."""
+    scores, failed, refused = [], 0, []
+    for name, o in result["objects"].items():
         m = np.asarray(o["mean"], dtype=float)
-        if m.size == 0:  # the finger was refused on this object (its model fit too poorly)
-            failed += 1000
+        if m.size == 0:
+            refused.append(name)
             continue
         scores.append(float(np.mean(m[2:7]) / m[0]))
         failed += int(sum(o["failed"]))
-    return (float(np.mean(scores)) if scores else float("nan")), failed
+    return (float(np.mean(scores)) if scores else float("nan")), failed, refused
 
 
 def tune(plan: Plan) -> dict[str, Any]:
@@ -608,18 +609,22 @@ def tune(plan: Plan) -> dict[str, Any]:
     out: dict[str, Any] = {"seed": 1000, "runs": plan.tune_runs,
                            "iterations": plan.tune_iterations + 1,
                            "score": "mean over objects of mean(error norm, iterations 2..6) "
-                                    "/ error norm at iteration 0; settings with fewer failed "
-                                    "(faulted) grasps first, then the lowest score",
+                                    "/ error norm at iteration 0 over the objects the thumb "
+                                    "was not refused on; settings with fewer refused "
+                                    "objects, then fewer failed (faulted) grasps first, then "
+                                    "the lowest score",
                            "laws": {}}
     for law, grid in grids.items():
         points = []
         for setting in grid:
             res = run_campaign(law_config(law, setting, plan.tune_runs, plan.tune_iterations,
                                           seed=1000))
-            score, failed = tuning_score(res)
-            points.append({"setting": setting, "score": score, "failed_grasps": failed})
+            score, failed, refused = tuning_score(res)
+            points.append({"setting": setting, "score": score, "failed_grasps": failed,
+                           "refused_objects": refused})
         # A setting whose grasps trip the force reflex is unusable: fewest failures first.
-        best = min(points, key=lambda p: (p["failed_grasps"], nan_last(p["score"])))
+        best = min(points, key=lambda p: (len(p["refused_objects"]), p["failed_grasps"],
+                                          nan_last(p["score"])))
         out["laws"][law] = {"grid": points, "best": best["setting"]}
     out["laws"]["none"] = {"grid": [], "best": {}}
     return out
@@ -1093,6 +1098,8 @@ def markdown(results: dict[str, Any]) -> str:
         grid = ", ".join(
             "/".join(f"{v}" for v in p["setting"].values()) + f": {fmt(p['score'])}"
             + (f" ({p['failed_grasps']} failed)" if p["failed_grasps"] else "")
+            + (f" ({', '.join(p.get('refused_objects', []))} refused)"
+               if p.get("refused_objects") else "")
             for p in t["grid"])
         keys = "/".join(t["grid"][0]["setting"].keys()) if t["grid"] else ""
         lines.append(f"| {law} ({keys}) | {grid} | {t['best']} |")
