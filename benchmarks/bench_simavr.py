@@ -8,7 +8,8 @@ single-threaded and CPU-bound when unpaced (``--speed 0``). Measured while a hos
 the chip with SerialHand (a command per tick, as in a grasp), the model answering the ADC
 with constant counts. The harness without its fixes is built with ``-DNO_SPEED_FIXES``
 (strict level triggering left on, the watchdog module left last in the I/O list). Pulse
-widths: every pulse of the five servos over several commands, against ``pins.h``.
+widths: the shortest and longest pulse of each servo per tick over several commands,
+against ``pins.h``'s width minus and plus its dither (``DITHER_COUNTS``).
 """
 
 from __future__ import annotations
@@ -55,8 +56,9 @@ def drive(harness: Path, elf: Path, seconds: float) -> dict[str, float]:
                 if k == 2:
                     start = len(ticks)
             want = cal.intended_us(np.round(reading.servo_deg * 100))
-            for t in ticks[start + 1 :]:  # pulses of this command only
-                errors += [*(t.shortest_us - want), *(t.longest_us - want)]
+            for t in ticks[start + 1 :]:  # pulses of this command only, +- the dither
+                errors += [*(t.shortest_us - want + cal.dither_us)]
+                errors += [*(t.longest_us - want - cal.dither_us)]
     assert chip.stats is not None
     cycles, wall_s, cpu_s = chip.stats
     err = np.array(errors)

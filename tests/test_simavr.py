@@ -269,6 +269,9 @@ def test_force_reflex_on_the_chip_lets_a_finger_open_but_not_close(elf: Path) ->
         host = RawHost(chip.port)
         host.send(p.message(M.HELLO, 0))
         host.until(M.INFO)
+        # A long command watchdog: the test waits on wall time while the chip runs faster.
+        host.send(p.message(M.CONFIGURE, 0, 56_800, 1000, 840, 0, 18000, 0))
+        host.until(M.CONFIG)
         host.send(p.message(M.RESET, 1, 0, 0))
         host.until(M.TELEMETRY, ack=1)
         host.send(p.message(M.COMMAND, 2, *[50.0] * 5))
@@ -296,7 +299,7 @@ def test_damaged_frames_never_hang_the_board_nor_act(elf: Path) -> None:
         host = RawHost(chip.port)
         host.send(p.message(M.HELLO, 0))
         host.until(M.INFO)
-        host.send(p.message(M.CONFIGURE, 1, 56_800, 50, 840, 0, 18000, 0))
+        host.send(p.message(M.CONFIGURE, 1, 56_800, 1000, 840, 0, 18000, 0))
         host.until(M.CONFIG)
         host.send(p.message(M.RESET, 2, 0, 0))
         host.until(M.TELEMETRY, ack=2)
