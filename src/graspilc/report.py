@@ -366,7 +366,8 @@ def _fit_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure, str]:
         simulated,
         color="C3",
         linestyle="--",
-        label=f"model, simulated (fit: {fits})",
+        label="model, simulated"
+        + (f" (fit {model.fit['simulation']:.1f} %)" if "simulation" in model.fit else ""),
     )
     ax.set_ylabel("force (N)")
     ax.set_title(f"{p.label}: identification fit, ARX(2, 2, 1)")
@@ -740,7 +741,7 @@ def _error_norm_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figure
         report.missing.append(f"{p.label}: no predicted error norm ({exc})")
     else:
         sigma = pred.noise_std_n
-        label = "predicted" + (f", σ = {sigma:g} N" if sigma else ", no noise")
+        label = "predicted" + (f", σ = {sigma:.3g} N" if sigma else ", no noise")
         _line(
             ax,
             data,
