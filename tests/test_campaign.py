@@ -83,6 +83,20 @@ def stored_arrays(path: Path, cid: int) -> dict:
     return {"arrays": arrays, "models": {k: (m.num, m.den) for k, m in models.items() if m}}
 
 
+def processes_naming(path: Path) -> list[int]:
+    """Live (not zombie) processes whose command line names ``path`` (Linux /proc)."""
+    found = []
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            cmdline = (entry / "cmdline").read_bytes()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if str(path).encode() in cmdline and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
 def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     args = ["--object", "spool", "--runs", "3", "--iterations", "3", "--seed", "3"]
     whole = tmp_path / "whole.sqlite"
@@ -90,7 +104,7 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
     ref = run_cli(*args, "--store", str(whole))
     env = os.environ | {"PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "graspilc", "run", *args, "--store", str(cut)],
+        [sys.executable, "-m", "graspilc", "run", *args, "--workers", "2", "--store", str(cut)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env=env,
@@ -110,6 +124,11 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
+        # its worker processes leave with it, instead of waiting forever for tasks
+        deadline = time.monotonic() + 10
+        while processes_naming(cut) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert processes_naming(cut) == []
     finally:
         if proc.poll() is None:
             proc.kill()

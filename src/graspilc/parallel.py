@@ -17,6 +17,8 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
@@ -62,10 +64,23 @@ def versions() -> dict[str, str]:
     return {"graspilc": metadata.version("graspilc"), "mujoco": mujoco.__version__}
 
 
-def _ignore_sigint() -> None:
+PARENT_POLL_S = 0.2
+"""How often a worker process checks that the campaign's process is still alive (s)."""
+
+
+def _init_worker(parent_pid: int) -> None:
     # Ctrl+C is the parent's to handle: it stops submitting, keeps what is stored, and
     # lets the workers finish the task in hand.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A forked worker holds the task queue's write end itself, so it never reads EOF when
+    # the parent is killed (SIGKILL, OOM): it would wait forever. Leave with the parent.
+    threading.Thread(target=_exit_with, args=(parent_pid,), daemon=True).start()
+
+
+def _exit_with(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
 
 
 @contextmanager
@@ -109,7 +124,10 @@ def open_pool(workers: int | None = None, scheduler: str | None = None) -> Itera
     # MuJoCo already imported; spawn elsewhere.
     method = "fork" if sys.platform.startswith("linux") else "spawn"
     executor = ProcessPoolExecutor(
-        n, mp_context=multiprocessing.get_context(method), initializer=_ignore_sigint
+        n,
+        mp_context=multiprocessing.get_context(method),
+        initializer=_init_worker,
+        initargs=(os.getpid(),),
     )
     try:
         # Start every worker now, before the caller starts threads (a progress display).
