@@ -85,7 +85,8 @@ def test_softer_bands_and_softer_balls_press_less_for_the_same_command():
 
 def test_a_slower_servo_and_a_wider_dead_band_follow_commands_later():
     def moved(params: HandParameters | None) -> tuple[float, float]:
-        hand = MujocoHand("spool", seed=0, noise_std_n=0.0, parameters=params)
+        # plain pulses: the board's dither would carry a 2 deg command over the dead band
+        hand = MujocoHand("spool", seed=0, noise_std_n=0.0, parameters=params, dither_deg=0.0)
         hand.reset(0)
         hand.step(np.array([2.0, 0, 0, 0, 0]))
         return float(hand.servo_angle_deg()[0]), float(hand._target[0])
