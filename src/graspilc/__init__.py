@@ -4,6 +4,122 @@ Identify the finger's servo-to-force dynamics (``graspilc.sysid``), design a
 Youla-parameterized feedback controller and its learning filter from one target
 closed loop (``graspilc.youla``), and learn a feedforward from grasp to grasp
 (``graspilc.ilc``) on a simulated or real hand (``graspilc.hands``).
+
+Every name of :data:`__all__` is importable from here (``from graspilc import design``)
+and every submodule is an attribute (``graspilc.youla``). Both are imported on first
+use, so ``import graspilc`` stays cheap (no SciPy, MuJoCo or matplotlib until needed).
+The guide is ``docs/api.md``.
 """
 
-__version__ = "0.1.0"
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+try:
+    __version__ = version("graspilc")
+except PackageNotFoundError:  # run from a source tree that was never installed
+    __version__ = "0+unknown"
+
+_EXPORTS: dict[str, str] = {
+    # identification
+    "ArxModel": "graspilc.sysid",
+    "RecursiveLeastSquares": "graspilc.sysid",
+    "fit_arx": "graspilc.sysid",
+    "fit_arx_delay": "graspilc.sysid",
+    "load_csv": "graspilc.sysid",
+    "GraspLog": "graspilc.sysid",
+    # transfer functions
+    "make_tf": "graspilc.lti",
+    "lifted": "graspilc.lti",
+    "freq_response": "graspilc.lti",
+    "DiscreteFilter": "graspilc.loop",
+    # design
+    "Design": "graspilc.youla",
+    "design": "graspilc.youla",
+    "target_from_poles": "graspilc.youla",
+    "margins": "graspilc.youla",
+    "reduce_controller": "graspilc.youla",
+    "LearningDesign": "graspilc.tuning",
+    "design_learning": "graspilc.tuning",
+    # learning laws and their analysis
+    "Law": "graspilc.ilc",
+    "LearningLaw": "graspilc.ilc",
+    "PTypeLaw": "graspilc.ilc",
+    "NormOptimalLaw": "graspilc.ilc",
+    "NoLearning": "graspilc.ilc",
+    "make_law": "graspilc.ilc",
+    "lowpass": "graspilc.ilc",
+    "closed_loop": "graspilc.ilc",
+    "ConvergenceAnalysis": "graspilc.ilc",
+    "analyze": "graspilc.ilc",
+    "Prediction": "graspilc.ilc",
+    "predict": "graspilc.ilc",
+    "DivergenceGuard": "graspilc.ilc",
+    # Monte Carlo studies
+    "StudyResult": "graspilc.ilc",
+    "monte_carlo": "graspilc.ilc",
+    "study": "graspilc.ilc",
+    # hands and their objects
+    "FINGERS": "graspilc.hands.base",
+    "SAMPLE_PERIOD_S": "graspilc.hands.base",
+    "Fault": "graspilc.hands.base",
+    "Hand": "graspilc.hands.base",
+    "Reading": "graspilc.hands.base",
+    "SafetyLimits": "graspilc.hands.base",
+    "LtiHand": "graspilc.hands.lti",
+    "LtiHandBatch": "graspilc.hands.lti",
+    "MujocoHand": "graspilc.hands.mujoco",
+    "SerialHand": "graspilc.hands.serial",
+    "OBJECTS": "graspilc.hands.mujoco",
+    "ObjectSpec": "graspilc.hands.mujoco",
+    "object_spec": "graspilc.hands.mujoco",
+    # grasps
+    "TrialLog": "graspilc.loop",
+    "force_reference": "graspilc.loop",
+    "run_trial": "graspilc.loop",
+    "identification_grasp": "graspilc.loop",
+    # campaigns and their store
+    "CampaignConfig": "graspilc.config",
+    "make_config": "graspilc.config",
+    "load_config": "graspilc.config",
+    "start": "graspilc.campaign",
+    "resume": "graspilc.campaign",
+    "summary": "graspilc.campaign",
+    "Store": "graspilc.store",
+    "DEFAULT_STORE_PATH": "graspilc.store",
+    # errors
+    "GraspilcError": "graspilc.errors",
+    "DataError": "graspilc.errors",
+    "IdentificationError": "graspilc.errors",
+    "DesignError": "graspilc.errors",
+    "ConfigError": "graspilc.errors",
+    "ConvergenceError": "graspilc.errors",
+    "HandError": "graspilc.errors",
+    "ProtocolError": "graspilc.errors",
+    "StoreError": "graspilc.errors",
+}
+"""Where each public name lives: imported from there on first use."""
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name or a submodule on first use (PEP 562)."""
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    elif not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}"):
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(
+            f"module 'graspilc' has no attribute {name!r}; the public names are listed in "
+            "graspilc.__all__ and the submodules in docs/api.md"
+        )
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

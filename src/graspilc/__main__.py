@@ -2,4 +2,6 @@
 
 from graspilc.cli import app
 
+__all__: list[str] = []
+
 app(prog_name="graspilc")

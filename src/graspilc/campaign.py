@@ -42,6 +42,47 @@ from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.parallel import Pool
 from graspilc.store import DesignRecord, Iteration, ModelRecord, RunState, Store
 
+__all__ = [
+    "IDENT_SAMPLES",
+    "MIN_FIT_PERCENT",
+    "WARN_FIT_PERCENT",
+    "MAX_FAILED_IN_A_ROW",
+    "IDENTIFICATION_KEY",
+    "REFUSED",
+    "PAPER_PLANT",
+    "Progress",
+    "HandFactory",
+    "trial_seed",
+    "object_key",
+    "check",
+    "reference_n",
+    "make_hand",
+    "identify",
+    "law_settings",
+    "make_law",
+    "learning_design",
+    "next_feedforward",
+    "FingerPlan",
+    "plant_delay",
+    "ObjectPlan",
+    "Sink",
+    "StoreSink",
+    "Recorder",
+    "plan_object",
+    "learn",
+    "Job",
+    "TaskResult",
+    "plan_task",
+    "run_task",
+    "execute_jobs",
+    "execute",
+    "start",
+    "resume",
+    "MEASURED_OVER_PREDICTED",
+    "learning_warnings",
+    "summary",
+]
+
 Array = npt.NDArray[np.float64]
 IDENT_SAMPLES = 150
 """Samples of the identification staircase: enough for a weak finger to reach its force

@@ -18,6 +18,8 @@ from rich.markup import escape
 
 from graspilc.errors import GraspilcError
 
+__all__ = ["app"]
+
 app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,

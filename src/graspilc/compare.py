@@ -45,6 +45,8 @@ from graspilc.report import (
 )
 from graspilc.store import DEFAULT_STORE_PATH, CampaignInfo, IterationStats, Store
 
+__all__ = ["CampaignRef", "parse_ref", "Entry", "Comparison", "compare", "write_comparison"]
+
 
 @dataclass(frozen=True)
 class CampaignRef:

@@ -26,6 +26,16 @@ from graspilc.errors import ConfigError
 from graspilc.hands.base import FINGERS
 from graspilc.hands.parameters import HandParameters
 
+__all__ = [
+    "Backend",
+    "LawName",
+    "DEFAULT_OBJECTS",
+    "MAX_SEED",
+    "CampaignConfig",
+    "make_config",
+    "load_config",
+]
+
 Backend = Literal["mujoco", "lti", "serial"]
 LawName = Literal["paper", "p-type", "norm-optimal", "none"]
 DEFAULT_OBJECTS = ("spool", "ball", "dowel")

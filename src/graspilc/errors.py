@@ -5,6 +5,18 @@ own exceptions (``ValueError``, ``OSError``, ...) still catch them. Messages say
 was expected, what was found, and what to do next.
 """
 
+__all__ = [
+    "GraspilcError",
+    "DataError",
+    "IdentificationError",
+    "DesignError",
+    "ConfigError",
+    "ConvergenceError",
+    "HandError",
+    "ProtocolError",
+    "StoreError",
+]
+
 
 class GraspilcError(Exception):
     """Base class of every error raised on purpose by graspilc."""

@@ -35,6 +35,17 @@ import numpy as np
 from graspilc.errors import StoreError
 from graspilc.store import ARRAY_FIELDS, EXPORT_UNITS, Grouped, Store
 
+__all__ = [
+    "WHAT",
+    "FORMATS",
+    "MODEL_COLUMNS",
+    "SYSTEMS",
+    "model_rows",
+    "design_rows",
+    "mat_data",
+    "export",
+]
+
 WHAT: tuple[str, ...] = ("iterations", "models", "designs")
 """What a CSV or Parquet export holds; a ``mat`` export holds all of it."""
 FORMATS: tuple[str, ...] = ("csv", "parquet", "mat")

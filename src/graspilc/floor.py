@@ -27,6 +27,8 @@ from graspilc.errors import DataError
 from graspilc.hands.base import FINGERS, Hand
 from graspilc.store import Store
 
+__all__ = ["REPLAY_KEY", "CONVERGED_ITERATIONS", "Floor", "replay", "campaign_floor"]
+
 Array = npt.NDArray[np.float64]
 REPLAY_KEY = 1 << 21
 """Seed key of replayed grasps (no learning or identification grasp uses it)."""

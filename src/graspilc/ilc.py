@@ -47,6 +47,28 @@ from graspilc.hands.lti import LtiHandBatch
 from graspilc.loop import RISE_S, force_reference
 from graspilc.youla import UNIT_CIRCLE_MARGIN, closed_loop_maps, design, target_from_poles
 
+__all__ = [
+    "LawName",
+    "MAX_LIFTED_SAMPLES",
+    "lowpass",
+    "zero_phase",
+    "Law",
+    "LearningLaw",
+    "PTypeLaw",
+    "NormOptimalLaw",
+    "NoLearning",
+    "closed_loop",
+    "ConvergenceAnalysis",
+    "analyze",
+    "Prediction",
+    "predict",
+    "DivergenceGuard",
+    "StudyResult",
+    "monte_carlo",
+    "make_law",
+    "study",
+]
+
 Array = npt.NDArray[np.float64]
 Complex = npt.NDArray[np.complex128]
 LawName = Literal["paper", "p-type", "norm-optimal", "none"]

@@ -25,6 +25,8 @@ from rich.text import Text
 from graspilc import loop
 from graspilc.hands.base import FINGERS
 
+__all__ = ["REFRESH_PER_S", "cells", "GraspView", "live_display"]
+
 Array = npt.NDArray[np.float64]
 REFRESH_PER_S = 4.0
 """Redraws per second of the live view (throttled: the grasp loop never draws)."""

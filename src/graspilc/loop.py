@@ -26,6 +26,23 @@ from graspilc.hands.base import Fault, Hand, Reading
 from graspilc.lti import parts
 from graspilc.sysid import trim_to_contact
 
+__all__ = [
+    "PREGRASP_SETTLE",
+    "APPROACH_SPEED_DEG_PER_S",
+    "PREGRASP_MARGIN_DEG",
+    "DiscreteFilter",
+    "Observer",
+    "observe",
+    "TrialLog",
+    "RISE_S",
+    "force_reference",
+    "approach",
+    "open_loop_trial",
+    "run_trial",
+    "identification_command",
+    "identification_grasp",
+]
+
 Array = npt.NDArray[np.float64]
 PREGRASP_SETTLE = 6
 """Control periods the fingers rest at the pre-grasp posture before closing (0.34 s)."""

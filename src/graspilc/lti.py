@@ -21,6 +21,25 @@ import scipy.signal
 
 from graspilc.errors import DataError, DesignError
 
+__all__ = [
+    "trim",
+    "poly_add",
+    "make_tf",
+    "parts",
+    "relative_degree",
+    "roots",
+    "outside_unit_circle",
+    "cancel",
+    "freq_response",
+    "nyquist_grid",
+    "apply",
+    "operator_matrix",
+    "lifted",
+    "dc_gain",
+    "balanced_truncation",
+    "zoh",
+]
+
 Array = npt.NDArray[np.float64]
 Poly = npt.ArrayLike
 

@@ -20,6 +20,30 @@ from graspilc.hands.base import SAMPLE_PERIOD_S
 from graspilc.lti import dc_gain, freq_response, make_tf, nyquist_grid, parts, relative_degree
 from graspilc.youla import Design, design, reduce_controller, target_from_poles
 
+__all__ = [
+    "PAPER_PLANT_NUM",
+    "PAPER_PLANT_DEN",
+    "PAPER_GC_NUM",
+    "PAPER_GC_DEN",
+    "PAPER_Q_NUM",
+    "PAPER_Q_DEN",
+    "PAPER_C_NUM",
+    "PAPER_C_DEN",
+    "PAPER_L_NUM",
+    "PAPER_L_DEN",
+    "PAPER_POLES_S",
+    "PAPER_TYPO_DEN_S",
+    "PAPER_REFERENCE_N",
+    "SETTLE_FRACTION",
+    "matches_printed",
+    "tf_text",
+    "PrintedLearning",
+    "printed_learning",
+    "Row",
+    "paper_design",
+    "reproduce",
+]
+
 PAPER_PLANT_NUM = ("0.7902", "0.6208")
 PAPER_PLANT_DEN = ("1", "-0.9748", "0.3442")
 PAPER_GC_NUM = ("0.013", "0.0116")

@@ -27,6 +27,8 @@ from importlib import metadata
 
 from graspilc.errors import ConfigError
 
+__all__ = ["CONNECT_TIMEOUT_S", "Pool", "available_cores", "versions", "open_pool"]
+
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a Dask scheduler to answer (s)."""
 

@@ -74,6 +74,19 @@ from graspilc.store import (
 )
 from graspilc.sysid import ArxModel
 
+__all__ = [
+    "FIGURE_KINDS",
+    "TIME_ITERATIONS",
+    "DISAGREE_RATIO",
+    "STYLE",
+    "Sidecar",
+    "write_sidecar",
+    "Prediction",
+    "predict",
+    "PLANT_GAINS",
+    "write_report",
+]
+
 Array = npt.NDArray[np.float64]
 
 FIGURE_KINDS: tuple[str, ...] = (

@@ -42,6 +42,31 @@ import numpy.typing as npt
 from graspilc import __version__
 from graspilc.errors import DataError, StoreError
 
+__all__ = [
+    "DEFAULT_STORE_PATH",
+    "SCHEMA_VERSION",
+    "APPLICATION_ID",
+    "CAMPAIGN_STATUSES",
+    "ITERATION_STATUSES",
+    "ARRAY_FIELDS",
+    "EXPORT_UNITS",
+    "EXPORT_COLUMNS",
+    "encode_array",
+    "decode_array",
+    "IterationKey",
+    "Iteration",
+    "ModelRecord",
+    "DesignRecord",
+    "CampaignInfo",
+    "RunInfo",
+    "RunState",
+    "IterationStats",
+    "StudySample",
+    "StudyInfo",
+    "Grouped",
+    "Store",
+]
+
 DEFAULT_STORE_PATH = Path("graspilc.sqlite")
 """Store used when none is given: ``graspilc.sqlite`` in the current folder."""
 

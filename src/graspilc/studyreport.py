@@ -19,6 +19,8 @@ from graspilc.errors import StoreError
 from graspilc.store import Store
 from graspilc.tolerance import OUTCOMES, study_result
 
+__all__ = ["LABELS", "SCALE", "spread_figure", "sensitivity_figure", "write_study_report"]
+
 LABELS = {"converged_error_n": "converged error (N)", "reduction": "reduction (%)"}
 SCALE = {"converged_error_n": 1.0, "reduction": 100.0}
 

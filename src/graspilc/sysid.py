@@ -26,6 +26,25 @@ from graspilc.errors import DataError, IdentificationError
 from graspilc.hands.base import SAMPLE_PERIOD_S
 from graspilc.lti import make_tf
 
+__all__ = [
+    "FitMode",
+    "TIME_COLUMNS",
+    "INDEX_COLUMNS",
+    "SERVO_COLUMNS",
+    "FORCE_COLUMNS",
+    "ArxModel",
+    "regressors",
+    "RecursiveLeastSquares",
+    "fit_arx",
+    "DELAY_SETTLE_SAMPLES",
+    "DELAY_LEAD_FRACTION",
+    "delay_fit_percent",
+    "fit_arx_delay",
+    "trim_to_contact",
+    "GraspLog",
+    "load_csv",
+]
+
 Array = npt.NDArray[np.float64]
 FitMode = Literal["simulation", "one_step"]
 

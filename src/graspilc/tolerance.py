@@ -42,6 +42,20 @@ from graspilc.hands.parameters import PARAMETER_NAMES, HandParameters
 from graspilc.parallel import Pool
 from graspilc.store import Store
 
+__all__ = [
+    "SPEC_KEYS",
+    "OUTCOMES",
+    "MAX_SAMPLES",
+    "StudySpec",
+    "latin_hypercube",
+    "load_spec",
+    "prepare",
+    "run_study",
+    "outcomes",
+    "sensitivity",
+    "study_result",
+]
+
 SPEC_KEYS = ("name", "seed", "samples", "campaign", "hand", "learning")
 """Top-level keys of a study specification."""
 OUTCOMES = ("converged_error_n", "reduction")

@@ -40,6 +40,20 @@ import numpy.typing as npt
 from graspilc import ilc, lti, sysid
 from graspilc.errors import DesignError
 
+__all__ = [
+    "CUTOFFS_HZ",
+    "DECAY_FROM",
+    "MIN_GAIN_ERROR",
+    "DESIGN_ITERATIONS",
+    "COVARIANCE_DRAWS",
+    "Uncertainty",
+    "stated_uncertainty",
+    "fit_uncertainty",
+    "Candidate",
+    "LearningDesign",
+    "design_learning",
+]
+
 Array = npt.NDArray[np.float64]
 CUTOFFS_HZ: tuple[float, ...] = (8.0, 6.0, 4.0, 3.0, 2.0, 1.5, 1.0)
 """Candidate D cutoffs (Hz), besides no D; those above 0.8 × Nyquist are skipped."""

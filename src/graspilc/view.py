@@ -34,6 +34,8 @@ from graspilc.hands.base import FINGERS, Hand, Reading
 from graspilc.lti import make_tf
 from graspilc.store import Store
 
+__all__ = ["CAMERAS", "MAX_SIDE_PX", "AZIMUTH_OFFSET_DEG", "Film", "film_grasp"]
+
 Array = npt.NDArray[np.float64]
 CAMERAS: tuple[str, ...] = ("finger", "hand")
 """Camera presets of :func:`film_grasp`."""

@@ -42,6 +42,21 @@ from graspilc.lti import (
     zoh,
 )
 
+__all__ = [
+    "UNIT_CIRCLE_MARGIN",
+    "target_from_poles",
+    "Margins",
+    "Design",
+    "tf_dict",
+    "closed_loop_maps",
+    "internal_stability",
+    "margins",
+    "keep_zeros",
+    "design",
+    "ReducedController",
+    "reduce_controller",
+]
+
 Array = npt.NDArray[np.float64]
 UNIT_CIRCLE_MARGIN = 1e-9
 """A pole with |z| >= 1 - margin counts as unstable (marginal poles included)."""

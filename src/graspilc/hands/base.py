@@ -19,6 +19,8 @@ import numpy.typing as npt
 
 from graspilc.errors import DataError
 
+__all__ = ["FINGERS", "SAMPLE_PERIOD_S", "Fault", "SafetyLimits", "Reading", "Hand"]
+
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
 """Finger names in the order of every per-finger array."""
 

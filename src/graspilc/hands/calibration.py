@@ -38,6 +38,25 @@ from graspilc.errors import DataError, HandError
 from graspilc.hands.base import FINGERS, Fault, Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force
 
+__all__ = [
+    "DEFAULT_CALIBRATION_PATH",
+    "MODEL",
+    "DEFAULT_WEIGHTS_N",
+    "SAMPLES_PER_WEIGHT",
+    "FORMAT_VERSION",
+    "conductance_us",
+    "Point",
+    "FingerCurve",
+    "fit_curve",
+    "Calibration",
+    "load_calibration",
+    "default_calibration",
+    "Place",
+    "record_counts",
+    "calibrate",
+    "WeightBench",
+]
+
 Array = npt.NDArray[np.float64]
 DEFAULT_CALIBRATION_PATH = Path("graspilc-calibration.json")
 """Where ``graspilc hand calibrate`` writes and the serial backend looks for it."""

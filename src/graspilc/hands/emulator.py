@@ -44,6 +44,18 @@ from graspilc.hands import protocol as p
 from graspilc.hands.base import Fault, Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
 
+__all__ = [
+    "M",
+    "MIN_PERIOD_US",
+    "MAX_PERIOD_US",
+    "FIRMWARE_VERSION",
+    "BoardLogic",
+    "BoardTiming",
+    "LinkFaults",
+    "Emulator",
+    "emulated_port",
+]
+
 M = p.MsgType
 MIN_PERIOD_US = 10_000
 MAX_PERIOD_US = 1_000_000

@@ -26,6 +26,8 @@ import numpy.typing as npt
 
 from graspilc.errors import DataError
 
+__all__ = ["FsrSpec", "DEFAULT_FSR", "force_to_counts", "counts_to_force", "read_force"]
+
 
 @dataclass(frozen=True)
 class FsrSpec:

@@ -42,6 +42,22 @@ from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force, force_to_c
 from graspilc.loop import APPROACH_SPEED_DEG_PER_S, PREGRASP_SETTLE, DiscreteFilter
 from graspilc.lti import make_tf, parts, relative_degree
 
+__all__ = [
+    "Seed",
+    "NOISE_BLOCK",
+    "DEFAULT_LIMITS",
+    "UNLIMITED",
+    "quantize",
+    "sense",
+    "NoiseStreams",
+    "servo_position",
+    "advance_filter",
+    "LtiHand",
+    "BatchTrial",
+    "LtiHandBatch",
+    "simulate_trials",
+]
+
 Array = npt.NDArray[np.float64]
 Seed = int | np.random.SeedSequence | None
 

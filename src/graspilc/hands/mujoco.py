@@ -39,6 +39,27 @@ from graspilc.loop import identification_grasp as loop_identification_grasp
 from graspilc.paper import PAPER_PLANT_DEN, PAPER_PLANT_NUM
 from graspilc.sysid import ArxModel, fit_arx
 
+__all__ = [
+    "MODEL_FILE",
+    "DEFAULT_SUBSTEPS",
+    "DEADBAND_DEG",
+    "PULSE_US_PER_DEG",
+    "DITHER_DEG",
+    "SERVO_FRAME_S",
+    "UNSTABLE_WARNINGS",
+    "FSR_NOISE_STD_N",
+    "ObjectSpec",
+    "OBJECTS",
+    "model_path",
+    "object_spec",
+    "MujocoHand",
+    "Calibration",
+    "dc_gain_and_time_constant",
+    "identification_grasp",
+    "calibrate",
+    "render_grasp",
+]
+
 Array = npt.NDArray[np.float64]
 
 MODEL_FILE = "ifrh.xml"

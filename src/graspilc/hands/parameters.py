@@ -19,6 +19,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from graspilc.hands.base import FINGERS
 
+__all__ = ["HandParameters", "PARAMETER_NAMES", "apply_parameters"]
+
 
 class HandParameters(BaseModel):
     """Deviations of one hand (and its objects) from the nominal model.

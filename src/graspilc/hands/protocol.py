@@ -27,6 +27,34 @@ import numpy.typing as npt
 
 from graspilc.errors import ProtocolError
 
+__all__ = [
+    "PROTOCOL_VERSION",
+    "FIRMWARE_MAJOR",
+    "RESET_SETTLE_US",
+    "N_FINGERS",
+    "HEADER",
+    "CRC_LEN",
+    "CENTIDEG_PER_DEG",
+    "MAX_PAYLOAD",
+    "MAX_ENCODED",
+    "MsgType",
+    "FaultCode",
+    "CONFIG_BODY",
+    "BODIES",
+    "crc16",
+    "cobs_encode",
+    "cobs_decode",
+    "Frame",
+    "encode_frame",
+    "decode_frame",
+    "parse",
+    "message",
+    "FrameReader",
+    "to_centideg",
+    "is_newer",
+    "f64_to_cdeg",
+]
+
 PROTOCOL_VERSION = 1
 """Version byte of every frame; the board and the host must agree."""
 

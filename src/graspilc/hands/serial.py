@@ -33,6 +33,18 @@ from graspilc.hands.base import SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLim
 from graspilc.hands.calibration import Calibration
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force, force_to_counts
 
+__all__ = [
+    "M",
+    "BAUDRATE",
+    "POLL_S",
+    "HELLO_INTERVAL_S",
+    "BoardInfo",
+    "reflex_counts",
+    "SerialHand",
+    "list_ports",
+    "check_hand",
+]
+
 M = p.MsgType
 BAUDRATE = 115_200
 POLL_S = 0.02

@@ -40,6 +40,20 @@ from graspilc.errors import HandError
 from graspilc.hands.base import Hand
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
 
+__all__ = [
+    "FIRMWARE_DIR",
+    "VREF_MV",
+    "START_TIMEOUT_S",
+    "build_firmware",
+    "build_harness",
+    "ServoCalibration",
+    "counts_to_millivolts",
+    "Tick",
+    "Sampler",
+    "Chip",
+    "FirmwareEmulator",
+]
+
 FIRMWARE_DIR = Path(__file__).resolve().parents[3] / "firmware"
 """The firmware sources of this checkout (``firmware/`` next to ``src/``)."""
 VREF_MV = 5000
