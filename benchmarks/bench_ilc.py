@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from graspilc import ilc
+from graspilc import studies
 
 
 def main() -> None:
-    """Time :func:`graspilc.ilc.study` and print the best of ``--repeat`` runs."""
+    """Time :func:`graspilc.studies.study` and print the best of ``--repeat`` runs."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--iterations", type=int, default=10)
@@ -29,7 +29,7 @@ def main() -> None:
     result = None
     for k in range(args.repeat):
         t0 = time.perf_counter()
-        result = ilc.study(runs=args.runs, iterations=args.iterations, seed=k,
+        result = studies.study(runs=args.runs, iterations=args.iterations, seed=k,
                            noise_std_n=0.05, plant_error=0.3)
         times.append(time.perf_counter() - t0)
     assert result is not None

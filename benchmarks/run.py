@@ -53,7 +53,7 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import scipy  # noqa: E402
 
-from graspilc import campaign, ilc, loop, lti, youla  # noqa: E402
+from graspilc import campaign, ilc, loop, lti, studies, youla  # noqa: E402
 from graspilc.config import CampaignConfig  # noqa: E402
 from graspilc.hands.base import SAMPLE_PERIOD_S, Fault, Hand, Reading  # noqa: E402
 from graspilc.hands.lti import UNLIMITED, LtiHand, LtiHandBatch, simulate_trials  # noqa: E402
@@ -417,7 +417,7 @@ def bench_lti(plan: Plan, P: control.TransferFunction, C: control.TransferFuncti
         }
     study_runs = max(plan.batch_sizes[-2], 10)
     t0 = time.perf_counter()
-    res = ilc.study(runs=study_runs, iterations=10, seed=0, noise_std_n=FSR_NOISE_STD_N,
+    res = studies.study(runs=study_runs, iterations=10, seed=0, noise_std_n=FSR_NOISE_STD_N,
                     plant_error=0.3)
     study_wall = time.perf_counter() - t0
     approach = CountingBatch.stepped / plan.batch_sizes[-1] - r.size

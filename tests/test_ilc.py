@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from graspilc import ilc, loop
+from graspilc import ilc, loop, studies
 from graspilc.errors import ConvergenceError, DataError, DesignError
 from graspilc.hands.base import SafetyLimits
 from graspilc.hands.lti import UNLIMITED, LtiHand, LtiHandBatch
@@ -349,7 +349,7 @@ def test_study_is_reproducible_and_reports_the_json_form():
         "law": "norm-optimal",
         "servo_resolution_deg": 0.1,
     }
-    a, b = ilc.study(**kw), ilc.study(**kw)
+    a, b = studies.study(**kw), studies.study(**kw)
     assert_allclose(a.error_norms, b.error_norms, atol=0)
     out = a.as_dict()
     assert [it["index"] for it in out["iterations"]] == [0, 1, 2, 3]

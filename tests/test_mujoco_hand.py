@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from graspilc.calibrate import calibrate, dc_gain_and_time_constant
 from graspilc.errors import ConfigError, HandError
 from graspilc.hands.base import FINGERS, Fault
-from graspilc.hands.mujoco import OBJECTS, MujocoHand, calibrate, dc_gain_and_time_constant
+from graspilc.hands.mujoco import MujocoHand
 from graspilc.loop import approach, run_trial
+from graspilc.objects import OBJECTS
 from graspilc.youla import design, target_from_poles
 
 THUMB = 0

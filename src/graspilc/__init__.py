@@ -35,7 +35,7 @@ _EXPORTS: dict[str, str] = {
     "make_tf": "graspilc.lti",
     "lifted": "graspilc.lti",
     "freq_response": "graspilc.lti",
-    "DiscreteFilter": "graspilc.loop",
+    "DiscreteFilter": "graspilc.lti",
     # design
     "Design": "graspilc.youla",
     "design": "graspilc.youla",
@@ -59,12 +59,12 @@ _EXPORTS: dict[str, str] = {
     "predict": "graspilc.ilc",
     "DivergenceGuard": "graspilc.ilc",
     # Monte Carlo studies
-    "StudyResult": "graspilc.ilc",
-    "monte_carlo": "graspilc.ilc",
-    "study": "graspilc.ilc",
+    "StudyResult": "graspilc.studies",
+    "monte_carlo": "graspilc.studies",
+    "study": "graspilc.studies",
     # hands and their objects
-    "FINGERS": "graspilc.hands.base",
-    "SAMPLE_PERIOD_S": "graspilc.hands.base",
+    "FINGERS": "graspilc.objects",
+    "SAMPLE_PERIOD_S": "graspilc.objects",
     "Fault": "graspilc.hands.base",
     "Hand": "graspilc.hands.base",
     "Reading": "graspilc.hands.base",
@@ -73,12 +73,12 @@ _EXPORTS: dict[str, str] = {
     "LtiHandBatch": "graspilc.hands.lti",
     "MujocoHand": "graspilc.hands.mujoco",
     "SerialHand": "graspilc.hands.serial",
-    "OBJECTS": "graspilc.hands.mujoco",
-    "ObjectSpec": "graspilc.hands.mujoco",
-    "object_spec": "graspilc.hands.mujoco",
+    "OBJECTS": "graspilc.objects",
+    "ObjectSpec": "graspilc.objects",
+    "object_spec": "graspilc.objects",
     # grasps
     "TrialLog": "graspilc.loop",
-    "force_reference": "graspilc.loop",
+    "force_reference": "graspilc.objects",
     "run_trial": "graspilc.loop",
     "identification_grasp": "graspilc.loop",
     # campaigns and their store

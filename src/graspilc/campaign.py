@@ -132,7 +132,7 @@ def check(config: CampaignConfig) -> None:
     ConfigError, DesignError
         Naming the field, what was expected and what was found.
     """
-    from graspilc.hands.mujoco import object_spec
+    from graspilc.objects import object_spec
 
     for obj in config.objects:
         spec = object_spec(obj)
@@ -149,7 +149,7 @@ def check(config: CampaignConfig) -> None:
 
 def reference_n(config: CampaignConfig, object_name: str, finger: str) -> float:
     """The configured reference, or the object's own default for this finger (N)."""
-    from graspilc.hands.mujoco import object_spec
+    from graspilc.objects import object_spec
 
     if config.reference_n is not None:
         return config.reference_n
@@ -161,7 +161,8 @@ _NO_PORT = "port: the serial backend needs --port PORT, found none; `graspilc po
 
 def make_hand(config: CampaignConfig, object_name: str) -> Hand:
     """The backend the configuration asks for, with the object in the hand."""
-    from graspilc.hands.mujoco import FSR_NOISE_STD_N, MujocoHand, object_spec
+    from graspilc.hands.mujoco import FSR_NOISE_STD_N, MujocoHand
+    from graspilc.objects import object_spec
 
     noise = FSR_NOISE_STD_N if config.noise_n is None else config.noise_n
     if config.backend == "mujoco":

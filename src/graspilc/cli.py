@@ -593,7 +593,7 @@ def design(
 
 def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: bool) -> None:
     """The paper's identification grasp on the MuJoCo hand, compared with the paper."""
-    from graspilc.hands.mujoco import calibrate
+    from graspilc.calibrate import calibrate
 
     cal = run_or_fail(lambda: calibrate(object_name, finger, seed))
     out: dict[str, Any] = {
@@ -1327,7 +1327,7 @@ def emulate(
         console.print("stopped")
 
 
-# --- graspilc simulate (graspilc.ilc.study on the model-based hand) ---
+# --- graspilc simulate (graspilc.studies.study on the model-based hand) ---
 
 
 @app.command()
@@ -1373,7 +1373,7 @@ def simulate(
     as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
 ) -> None:
     """Learning study on the model-based hand: error norm per iteration vs the analysis."""
-    from graspilc.ilc import study
+    from graspilc.studies import study
 
     laws = ("paper", "p-type", "norm-optimal", "none")
     if law not in laws:

@@ -1,4 +1,4 @@
-"""Iterative learning: learning laws, their convergence analysis, a divergence guard, studies.
+"""Iterative learning: learning laws, their convergence analysis, a divergence guard.
 
 Every law maps the feedforward and the error of one trial to the next feedforward,
 ``law.update(feedforward, error) -> feedforward``, on arrays shaped ``(N,)`` or
@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import control
@@ -43,9 +43,7 @@ import scipy.signal
 
 from graspilc import lti
 from graspilc.errors import ConvergenceError, DataError, DesignError
-from graspilc.hands.lti import LtiHandBatch
-from graspilc.loop import RISE_S, force_reference
-from graspilc.youla import UNIT_CIRCLE_MARGIN, closed_loop_maps, design, target_from_poles
+from graspilc.youla import UNIT_CIRCLE_MARGIN, closed_loop_maps
 
 __all__ = [
     "LawName",
@@ -63,10 +61,7 @@ __all__ = [
     "Prediction",
     "predict",
     "DivergenceGuard",
-    "StudyResult",
-    "monte_carlo",
     "make_law",
-    "study",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -888,176 +883,7 @@ class DivergenceGuard:
         return g
 
 
-# --------------------------------------------------------------------------- studies
-
-
-@dataclass(frozen=True)
-class StudyResult:
-    """A Monte Carlo learning study on the model-based hand.
-
-    Attributes
-    ----------
-    error_norms : ndarray, shape (runs, iterations + 1)
-        2-norm of ``r - y`` of every trial (N); column 0 is feedback alone.
-    predicted_error_norms : ndarray, shape (iterations + 1,)
-        Expected error norm from :func:`predict` at the nominal gain, the gain schedule
-        and the sensor noise included (N).
-    analysis : ConvergenceAnalysis
-        Of the law on the loop with the nominal plant gain.
-    plant_gains : ndarray, shape (runs,)
-        Multiplier on the plant of each run.
-    faulted : ndarray of bool, shape (runs, iterations + 1)
-        Trials with a fault (not learned from).
-    guard_tripped : ndarray of bool, shape (runs,)
-        Runs whose divergence guard stopped learning.
-    """
-
-    error_norms: Array
-    predicted_error_norms: Array
-    analysis: ConvergenceAnalysis
-    plant_gains: Array
-    faulted: npt.NDArray[np.bool_]
-    guard_tripped: npt.NDArray[np.bool_]
-    learning: dict[str, Any] | None = None
-    """The learning design the law came from (:mod:`graspilc.tuning`), if any."""
-
-    def warnings(self) -> list[str]:
-        """What the user must hear: the measured error above the prediction or above
-        iteration 0, and a learning setting that fails the design's tests."""
-        mean = self.error_norms.mean(axis=0)
-        std = self.error_norms.std(axis=0)
-        out = []
-        if self.learning is not None and self.learning.get("warning"):
-            out.append(str(self.learning["warning"]))
-        last = mean.size - 1
-        if last > 0 and mean[last] > mean[0]:
-            out.append(
-                f"the error ends above iteration 0 ({mean[last]:.3g} N at iteration {last} vs "
-                f"{mean[0]:.3g} N): learning made it worse; lower the gain or add a D"
-            )
-        # a prediction is an expectation over runs: allow 3 standard errors and 25 %
-        slack = 3.0 * std / np.sqrt(self.error_norms.shape[0])
-        above = np.flatnonzero(mean > 1.25 * self.predicted_error_norms + slack)
-        if above.size:
-            j = int(above[0])
-            out.append(
-                f"the measured error rises above the prediction from iteration {j} "
-                f"({mean[j]:.3g} N vs {self.predicted_error_norms[j]:.3g} N predicted): the "
-                "hand differs from the model more than the design assumed (servo steps, "
-                "limits, the force reflex, or a plant error beyond the stated one)"
-            )
-        return out
-
-    def as_dict(self) -> dict[str, Any]:
-        """The study's JSON form (iterations with mean and spread, analysis)."""
-        mean = self.error_norms.mean(axis=0)
-        std = self.error_norms.std(axis=0)
-        return {
-            "iterations": [
-                {
-                    "index": j,
-                    "error_norm_mean": float(mean[j]),
-                    "error_norm_std": float(std[j]),
-                    "predicted_error_norm": float(self.predicted_error_norms[j]),
-                    "faulted_runs": int(self.faulted[:, j].sum()),
-                }
-                for j in range(mean.size)
-            ],
-            "analysis": self.analysis.as_dict(),
-            "guard_tripped_runs": int(self.guard_tripped.sum()),
-            "learning": self.learning,
-            "warnings": self.warnings(),
-        }
-
-
-def monte_carlo(
-    P: control.TransferFunction,
-    C: control.TransferFunction,
-    law: Law,
-    reference_n: npt.ArrayLike,
-    *,
-    runs: int = 10,
-    iterations: int = 10,
-    seed: int = 0,
-    plant_gain: float = 1.0,
-    plant_error: float = 0.0,
-    guard: DivergenceGuard | None = None,
-    **hand_options: Any,
-) -> StudyResult:
-    """Run ``runs`` learning runs of ``iterations`` updates on model-based hands at once.
-
-    Parameters
-    ----------
-    P, C : control.TransferFunction
-        Nominal plant of the hand and the feedback controller.
-    law : Law
-        Learning law (shared by every run; it has no state).
-    reference_n : array_like, shape (N,)
-        Force reference (N).
-    runs, iterations : int
-        Learning runs, and updates per run (each run has ``iterations + 1`` trials).
-    seed : int
-        Seeds everything: the runs' plant gains and each run's sensor noise.
-    plant_gain : float
-        Fixed multiplier on the plant for every run (1 = exact model).
-    plant_error : float
-        Gain spread across runs: run i's multiplier is
-        ``plant_gain · (1 + U(-plant_error, plant_error))`` (0.3 = ±30 %).
-    guard : DivergenceGuard, optional
-        Template: each run gets its own guard with these settings.
-    **hand_options
-        Keyword arguments of :class:`~graspilc.hands.lti.LtiHandBatch` (noise_std_n,
-        contact_deg, servo_resolution_deg, limits, sensor, drift_n_per_trial).
-    """
-    if runs < 1 or iterations < 0:
-        raise DataError(f"expected runs >= 1 and iterations >= 0, found {runs}, {iterations}")
-    if not 0.0 <= plant_error < 1.0:
-        raise DataError(f"expected a plant gain spread in [0, 1), found {plant_error}")
-    r = np.asarray(reference_n, dtype=float)
-    n = r.size
-    ss = np.random.SeedSequence(seed)
-    gain_seq, hand_seq = ss.spawn(2)
-    spread = np.random.default_rng(gain_seq).uniform(-plant_error, plant_error, runs)
-    gains = plant_gain * (1.0 + spread) if plant_error > 0 else np.full(runs, float(plant_gain))
-    hands = LtiHandBatch(P, hand_seq.spawn(runs), plant_gain_error=gains, **hand_options)
-    guards = (
-        None
-        if guard is None
-        else [DivergenceGuard(guard.growth, guard.patience) for _ in range(runs)]
-    )
-    uf = np.zeros((runs, n))
-    norms = np.empty((runs, iterations + 1))
-    faulted = np.zeros((runs, iterations + 1), dtype=bool)
-    learning = np.ones(runs, dtype=bool)
-    first_error: Array | None = None
-    for j in range(iterations + 1):
-        trial = hands.run_trial(C, r, uf)
-        norms[:, j] = np.linalg.norm(trial.error_n, axis=1)
-        if j == 0 and trial.ok.any():
-            first_error = trial.error_n[trial.ok]
-        faulted[:, j] = ~trial.ok
-        if guards is not None:
-            for i in np.flatnonzero(learning & trial.ok):  # as a campaign: faulted trials
-                if not guards[i].observe(norms[i, j], uf[i]):  # are not evidence
-                    learning[i] = False
-                    uf[i] = guards[i].best_feedforward
-        if j < iterations:
-            nxt = law.update(uf, trial.error_n, j)
-            take = learning & trial.ok
-            uf = np.where(take[:, None], nxt, uf)
-    loop_ = closed_loop(P, C, plant_gain)
-    analysis = analyze(law, loop_, n)
-    noise = float(hand_options.get("noise_std_n", 0.0))
-    # from the measured first trial: the approach leaves the hand at contact with some
-    # force and servo state, which (I - T) r alone does not describe
-    e0 = first_error.mean(axis=0) if first_error is not None else None
-    step = float(hand_options.get("servo_resolution_deg", hands.servo_resolution_deg))
-    ps = lti.make_tf(*closed_loop_maps(_gain_plant(P, plant_gain), C)["PS"], float(P.dt))
-    pred = predict(
-        law, loop_, r, iterations, noise, initial_error=e0, input_noise=([ps], step / math.sqrt(12))
-    )
-    assert isinstance(pred, Prediction)
-    return StudyResult(norms, pred.error_norms, analysis, gains, faulted, ~learning)
+# --------------------------------------------------------------------------- laws by name
 
 
 def make_law(
@@ -1090,95 +916,3 @@ def make_law(
     raise DataError(f"expected a law among paper, p-type, norm-optimal, none, found {kind!r}")
 
 
-def study(
-    plant_num: Sequence[float] = (0.7902, 0.6208),
-    plant_den: Sequence[float] = (1.0, -0.9748, 0.3442),
-    dt: float = 0.0568,
-    poles_s: Sequence[complex] = (-3.0, -3.0),
-    delay: int = 1,
-    law: LawName = "paper",
-    gain: float = 1.0,
-    cutoff_hz: float | None | str = "auto",
-    order: int = 2,
-    n_samples: int = 90,
-    reference_n: float = 10.0,
-    runs: int = 10,
-    iterations: int = 10,
-    seed: int = 0,
-    noise_std_n: float = 0.05,
-    plant_error: float = 0.0,
-    plant_gain: float = 1.0,
-    use_guard: bool = False,
-    input_weight: float = 0.0,
-    step_weight: float = 1e-3,
-    servo_resolution_deg: float = 0.1,
-    rise_s: float = RISE_S,
-    decay_from: int | None | str = "auto",
-    gain_error: float | None = None,
-) -> StudyResult:
-    """A learning study from plain numbers: design, law, Monte Carlo on the model hand.
-
-    The reference rises to ``reference_n`` in ``rise_s`` as in a campaign
-    (:func:`graspilc.loop.force_reference`; 0 for the paper's step from sample 0).
-    The hand has its default realism (servo steps of ``servo_resolution_deg``, slew and
-    range limits, the force reflex, the FSR path and its ADC) plus ``noise_std_n``; see
-    :func:`monte_carlo` for the gains.
-
-    For the paper's law, D's cutoff and the gain schedule left at "auto" are designed
-    from the model (:func:`graspilc.tuning.design_learning`) with the noise
-    ``noise_std_n`` and a stated gain error ``gain_error`` (default: the larger of
-    ``plant_error`` and 0.3, and of ``|plant_gain - 1|``); the other laws take D and γ
-    as given ("auto" meaning no D).
-    """
-    P = lti.make_tf(plant_num, plant_den, dt)
-    d = design(P, target_from_poles(poles_s, dt, delay))
-    r = force_reference(reference_n, n_samples, dt, rise_s)
-    learning = None
-    if law == "paper":
-        from graspilc import tuning
-
-        stated = max(plant_error, 0.3, abs(plant_gain - 1.0)) if gain_error is None else gain_error
-        ld = tuning.design_learning(
-            d.P,
-            d.C,
-            d.L,
-            r,
-            noise_std_n=noise_std_n,
-            uncertainty=tuning.stated_uncertainty(min(stated, 0.95)),
-            iterations=max(iterations, 1),
-            gain=gain,
-            order=order,
-            cutoff_hz=cutoff_hz,
-            decay_from=decay_from,
-            converged_from=min(3, iterations),
-        )
-        the_law: Law = ld.law(d.L)
-        learning = ld.as_dict()
-    else:
-        cut = None if cutoff_hz in (None, "auto") else float(cutoff_hz)
-        D = None if cut is None else lowpass(cut, order, dt)
-        the_law = make_law(
-            law,
-            d.L,
-            d.T,
-            n_samples,
-            gain=gain,
-            D=D,
-            input_weight=input_weight,
-            step_weight=step_weight,
-        )
-    result = monte_carlo(
-        d.P,
-        d.C,
-        the_law,
-        r,
-        runs=runs,
-        iterations=iterations,
-        seed=seed,
-        plant_gain=plant_gain,
-        plant_error=plant_error,
-        guard=DivergenceGuard() if use_guard else None,
-        noise_std_n=noise_std_n,
-        servo_resolution_deg=servo_resolution_deg,
-    )
-    return replace(result, learning=learning)

@@ -23,14 +23,19 @@ import numpy.typing as npt
 
 from graspilc.errors import DataError, HandError
 from graspilc.hands.base import Fault, Hand, Reading
-from graspilc.lti import parts
+from graspilc.lti import DiscreteFilter
+from graspilc.objects import (
+    APPROACH_SPEED_DEG_PER_S,
+    PREGRASP_SETTLE,
+    RISE_S,
+    force_reference,
+)
 from graspilc.sysid import trim_to_contact
 
 __all__ = [
     "PREGRASP_SETTLE",
     "APPROACH_SPEED_DEG_PER_S",
     "PREGRASP_MARGIN_DEG",
-    "DiscreteFilter",
     "Observer",
     "observe",
     "TrialLog",
@@ -44,55 +49,8 @@ __all__ = [
 ]
 
 Array = npt.NDArray[np.float64]
-PREGRASP_SETTLE = 6
-"""Control periods the fingers rest at the pre-grasp posture before closing (0.34 s)."""
-APPROACH_SPEED_DEG_PER_S = 10.0
-"""Closing speed before contact (degrees per second): slow, because a hobby servo's lag
-carries a faster approach past the contact position."""
 PREGRASP_MARGIN_DEG = 4.0
 """How far short of the identified contact position the pre-grasp posture is (degrees)."""
-
-
-class DiscreteFilter:
-    """A causal discrete transfer function stepped one sample at a time.
-
-    Transposed direct form II, vectorized over independent channels (fingers or
-    Monte Carlo trials): ``step`` takes and returns arrays of shape ``(channels,)``.
-
-    Parameters
-    ----------
-    G : control.TransferFunction
-        Proper discrete SISO system (descending powers of z).
-    n_channels : int
-        Independent channels filtered in parallel.
-    """
-
-    def __init__(self, G: control.TransferFunction, n_channels: int = 1):
-        num, den, _ = parts(G)
-        if num.size > den.size:
-            raise DataError(
-                f"expected a proper system to step in time, found numerator degree "
-                f"{num.size - 1} above denominator degree {den.size - 1}"
-            )
-        n = den.size
-        self.b = np.pad(num, (n - num.size, 0)) / den[0]
-        self.a = den / den[0]
-        self.state = np.zeros((n_channels, n - 1))
-
-    def reset(self) -> None:
-        """Zero the state (no stored past inputs or outputs)."""
-        self.state[:] = 0.0
-
-    def step(self, x: npt.ArrayLike) -> Array:
-        """Filter one sample per channel and return the outputs."""
-        xs = np.asarray(x, dtype=float)
-        s = self.state
-        if s.shape[1] == 0:
-            return self.b[0] * xs
-        y = self.b[0] * xs + s[:, 0]
-        s[:, :-1] = s[:, 1:] + np.outer(xs, self.b[1:-1]) - np.outer(y, self.a[1:-1])
-        s[:, -1] = self.b[-1] * xs - self.a[-1] * y
-        return y
 
 
 Observer = Callable[[int, int, tuple[int, ...], Array, Array], None]
@@ -150,39 +108,6 @@ class TrialLog:
     def ok(self) -> bool:
         """No fault: the trial may be learned from."""
         return self.faults == Fault.NONE
-
-
-RISE_S = 0.5
-"""Default rise time of the force reference (s): about 9 samples, faster than the
-closed loop's own rise (about 1.5 s for poles at -3 rad/s), slow enough for the servo."""
-
-
-def force_reference(
-    target_n: float, n_samples: int, dt: float, rise_s: float = RISE_S, start_n: float = 0.2
-) -> Array:
-    """The force reference of a grasp: a half-cosine rise from ``start_n`` to the target.
-
-    A step is no reference for learning: its first samples are unreachable through
-    the plant's delay, and following it exactly would need an unbounded servo command,
-    so the learned feedforward would only drive the finger into the sensor's
-    saturation and the force reflex.
-
-    Parameters
-    ----------
-    target_n : float
-        Force held after the rise (N).
-    n_samples : int
-        Samples of force control N.
-    dt : float
-        Sample period (s).
-    rise_s : float
-        Rise time (s); 0 gives a step at sample 0.
-    start_n : float
-        Force at sample 0 (N), the contact threshold.
-    """
-    t = np.arange(n_samples) * dt
-    frac = np.ones(n_samples) if rise_s <= 0 else np.clip(t / rise_s, 0.0, 1.0)
-    return start_n + (target_n - start_n) * (0.5 - 0.5 * np.cos(np.pi * frac))
 
 
 def approach(

@@ -38,6 +38,7 @@ __all__ = [
     "dc_gain",
     "balanced_truncation",
     "zoh",
+    "DiscreteFilter",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -302,3 +303,45 @@ def zoh(poles_s: npt.ArrayLike, dt: float) -> control.TransferFunction:
     sys_d = control.sample_system(sys_c, dt, method="zoh")
     n, d, _ = parts(sys_d)
     return make_tf(n, d, dt)
+
+
+class DiscreteFilter:
+    """A causal discrete transfer function stepped one sample at a time.
+
+    Transposed direct form II, vectorized over independent channels (fingers or
+    Monte Carlo trials): ``step`` takes and returns arrays of shape ``(channels,)``.
+
+    Parameters
+    ----------
+    G : control.TransferFunction
+        Proper discrete SISO system (descending powers of z).
+    n_channels : int
+        Independent channels filtered in parallel.
+    """
+
+    def __init__(self, G: control.TransferFunction, n_channels: int = 1):
+        num, den, _ = parts(G)
+        if num.size > den.size:
+            raise DataError(
+                f"expected a proper system to step in time, found numerator degree "
+                f"{num.size - 1} above denominator degree {den.size - 1}"
+            )
+        n = den.size
+        self.b = np.pad(num, (n - num.size, 0)) / den[0]
+        self.a = den / den[0]
+        self.state = np.zeros((n_channels, n - 1))
+
+    def reset(self) -> None:
+        """Zero the state (no stored past inputs or outputs)."""
+        self.state[:] = 0.0
+
+    def step(self, x: npt.ArrayLike) -> Array:
+        """Filter one sample per channel and return the outputs."""
+        xs = np.asarray(x, dtype=float)
+        s = self.state
+        if s.shape[1] == 0:
+            return self.b[0] * xs
+        y = self.b[0] * xs + s[:, 0]
+        s[:, :-1] = s[:, 1:] + np.outer(xs, self.b[1:-1]) - np.outer(y, self.a[1:-1])
+        s[:, -1] = self.b[-1] * xs - self.a[-1] * y
+        return y

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from graspilc.hands.base import SAMPLE_PERIOD_S
 from graspilc.lti import dc_gain, freq_response, make_tf, nyquist_grid, parts, relative_degree
+from graspilc.objects import SAMPLE_PERIOD_S
 from graspilc.youla import Design, design, reduce_controller, target_from_poles
 
 __all__ = [
@@ -154,7 +154,7 @@ def printed_learning(iterations: int = 40) -> PrintedLearning:
     :func:`graspilc.ilc.analyze` on the lifted loop, so it is what the code would do.
     """
     from graspilc.ilc import LearningLaw, analyze, closed_loop
-    from graspilc.loop import force_reference
+    from graspilc.objects import force_reference
 
     P = _printed_tf(PAPER_PLANT_NUM, PAPER_PLANT_DEN)
     C = _printed_tf(PAPER_C_NUM, PAPER_C_DEN)

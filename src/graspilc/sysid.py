@@ -23,8 +23,8 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc.errors import DataError, IdentificationError
-from graspilc.hands.base import SAMPLE_PERIOD_S
 from graspilc.lti import make_tf
+from graspilc.objects import SAMPLE_PERIOD_S
 
 __all__ = [
     "FitMode",

@@ -18,14 +18,9 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc.errors import DataError
+from graspilc.objects import FINGERS, SAMPLE_PERIOD_S
 
 __all__ = ["FINGERS", "SAMPLE_PERIOD_S", "Fault", "SafetyLimits", "Reading", "Hand"]
-
-FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
-"""Finger names in the order of every per-finger array."""
-
-SAMPLE_PERIOD_S = 0.0568
-"""The Arduino's sample period in the paper (s)."""
 
 
 class Fault(enum.IntFlag):

@@ -39,8 +39,8 @@ import numpy.typing as npt
 from graspilc.errors import DataError, HandError
 from graspilc.hands.base import FINGERS, Fault, Hand, Reading, SafetyLimits
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force, force_to_counts
-from graspilc.loop import APPROACH_SPEED_DEG_PER_S, PREGRASP_SETTLE, DiscreteFilter
-from graspilc.lti import make_tf, parts, relative_degree
+from graspilc.lti import DiscreteFilter, make_tf, parts, relative_degree
+from graspilc.objects import APPROACH_SPEED_DEG_PER_S, PREGRASP_SETTLE
 
 __all__ = [
     "Seed",

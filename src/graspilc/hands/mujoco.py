@@ -6,8 +6,8 @@ over each FSR. :class:`MujocoHand` drives it one control period at a time behind
 :class:`~graspilc.hands.base.Hand` interface; the pad's contact normal force goes
 through the FSR path every backend shares (:func:`graspilc.hands.fsr.read_force`).
 
-:func:`calibrate` runs the paper's identification grasp (thumb on the spool, position
-command relative to contact) and fits the ARX model; :func:`render_grasp` draws a grasp
+The objects are data (:mod:`graspilc.objects`); the paper's identification of this
+hand is :func:`graspilc.calibrate.calibrate`; :func:`render_grasp` draws a grasp
 offscreen.
 """
 
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -35,9 +34,7 @@ except (ImportError, AttributeError, RuntimeError, OSError) as _exc:
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLimits
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, read_force
 from graspilc.hands.parameters import HandParameters, apply_parameters
-from graspilc.loop import identification_grasp as loop_identification_grasp
-from graspilc.paper import PAPER_PLANT_DEN, PAPER_PLANT_NUM
-from graspilc.sysid import ArxModel, fit_arx
+from graspilc.objects import OBJECTS, ObjectSpec, object_spec
 
 __all__ = [
     "MODEL_FILE",
@@ -53,10 +50,6 @@ __all__ = [
     "model_path",
     "object_spec",
     "MujocoHand",
-    "Calibration",
-    "dc_gain_and_time_constant",
-    "identification_grasp",
-    "calibrate",
     "render_grasp",
 ]
 
@@ -99,105 +92,9 @@ FSR_NOISE_STD_N = 0.05
 channel read through a 10-bit ADC at rest."""
 
 
-@dataclass(frozen=True)
-class ObjectSpec:
-    """An object of the paper as placed in the simulated hand.
-
-    Attributes
-    ----------
-    name : str
-        Key in :data:`OBJECTS`, also the body and geom name in the MJCF.
-    default_reference_n : float
-        Fingertip force the grasp holds unless told otherwise (N).
-    position_m : tuple of float
-        Centre of the object in the palm frame (m): x across the palm, y out of the
-        palm face, z along the fingers. Chosen so that the thumb's pad is the first
-        part of the thumb to touch.
-    pad_fingers : tuple of str
-        Fingers whose FSR pad, not another part of the finger, touches the object first
-        when the hand closes and stays on it under load: only these can hold a force.
-    soft : bool
-        Whether the object is compliant (soft contact) rather than rigid.
-    description : str
-        What it is, its size, and how it is modelled.
-    finger_reference_n : float
-        Force the four 9 g fingers hold (N): their SG90 servos stall at about 4 N at the
-        pad (``assets/README.md``, finger force capacity), so they hold about 60 % of
-        that, whatever the thumb holds; the identification grasp goes to 1.2 times it,
-        still clear of the stall where the force stops following the servo.
-    """
-
-    name: str
-    default_reference_n: float
-    position_m: tuple[float, float, float]
-    pad_fingers: tuple[str, ...]
-    soft: bool
-    description: str
-    finger_reference_n: float = 2.5
-
-    def reference_n(self, finger: str) -> float:
-        """Default force reference of one finger on this object (N)."""
-        if finger == "thumb":
-            return self.default_reference_n
-        return min(self.default_reference_n, self.finger_reference_n)
-
-    def check_pads(self, fingers: Sequence[str]) -> None:
-        """Refuse fingers whose pad does not touch this object in the simulated hand."""
-        bad = [f for f in fingers if f not in self.pad_fingers]
-        if bad:
-            raise ConfigError(
-                f"the pad of {', '.join(bad)} does not touch the {self.name} in the simulated "
-                f"hand (pads that do: {', '.join(self.pad_fingers)}); leave "
-                f"{'it' if len(bad) == 1 else 'them'} out of --fingers"
-            )
-
-
-OBJECTS: dict[str, ObjectSpec] = {
-    "spool": ObjectSpec(
-        "spool",
-        10.0,
-        (0.0, 0.05, 0.035),
-        FINGERS,
-        False,
-        "spool of thread, rigid cylinder 57.15 mm (2.25 in) across, 63.5 mm long",
-    ),
-    "ball": ObjectSpec(
-        "ball",
-        4.5,
-        (0.0, 0.05, 0.035),
-        FINGERS,
-        True,
-        "stress ball, 63.5 mm foam sphere, soft contact (solref/solimp)",
-        2.0,
-    ),
-    "dowel": ObjectSpec(
-        "dowel",
-        7.0,
-        (0.0, 0.05, 0.03),
-        ("thumb", "index", "middle", "ring"),
-        False,
-        "wooden dowel, rigid cylinder 12.7 mm (0.5 in) across, 300 mm long",
-    ),
-}
-"""The paper's three objects. The ball's reference is lower (a foam ball squeezed to
-10 N flattens by well over a centimetre); the dowel's 7 N: rigid like the spool but a
-line contact on a 12.7 mm rod over a 7 mm pad, so less force for the same hold."""
-
-
 def model_path() -> Path:
     """Path of the MJCF file shipped with graspilc."""
     return Path(str(resources.files("graspilc.hands") / "assets" / MODEL_FILE))
-
-
-def object_spec(object_name: str) -> ObjectSpec:
-    """The :class:`ObjectSpec` of a named object, with a clear error for unknown names."""
-    try:
-        return OBJECTS[object_name]
-    except KeyError:
-        raise ConfigError(
-            f"expected an object among {sorted(OBJECTS)}, found {object_name!r}; "
-            "pass one of those names"
-        ) from None
 
 
 class MujocoHand(Hand):
@@ -437,97 +334,6 @@ class MujocoHand(Hand):
             faults=faults,
             sequence=self._sequence,
         )
-
-
-# --- calibration against the paper -----------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Calibration:
-    """Result of :func:`calibrate`: the identified plant and how it compares to the paper.
-
-    Attributes
-    ----------
-    model : ArxModel
-        ARX(2, 2, 1) from servo position relative to contact (degrees) to force (N).
-    dc_gain_n_per_deg, time_constant_s : float
-        DC gain (N per degree) and dominant time constant ``-Ts / ln max|pole|`` (s).
-    fit_percent : float
-        Simulation fit of the model on a fresh grasp (another seed and input) (%).
-    paper_dc_gain_n_per_deg, paper_time_constant_s : float
-        The same two numbers for the published thumb-on-spool plant.
-    """
-
-    model: ArxModel
-    dc_gain_n_per_deg: float
-    time_constant_s: float
-    fit_percent: float
-    paper_dc_gain_n_per_deg: float
-    paper_time_constant_s: float
-
-
-def dc_gain_and_time_constant(
-    num: npt.ArrayLike, den: npt.ArrayLike, dt: float
-) -> tuple[float, float]:
-    """DC gain and dominant time constant (s) of a discrete ``num/den`` (descending z)."""
-    b, a = np.asarray(num, dtype=float), np.asarray(den, dtype=float)
-    radius = float(np.max(np.abs(np.roots(a)))) if a.size > 1 else 0.0
-    tau = -dt / np.log(radius) if 0.0 < radius < 1.0 else float("inf")
-    return float(b.sum() / a.sum()), float(tau)
-
-
-def identification_grasp(
-    object_name: str = "spool",
-    finger: str = "thumb",
-    seed: int = 0,
-    n_samples: int = 90,
-    threshold_n: float = 0.2,
-    noise_std_n: float = FSR_NOISE_STD_N,
-) -> tuple[Array, Array]:
-    """The paper's identification grasp (:func:`graspilc.loop.identification_grasp`) in
-    simulation, for one finger on one object.
-
-    Returns
-    -------
-    u : ndarray
-        Servo command relative to the contact position (degrees).
-    y : ndarray
-        Fingertip force through the FSR path (N).
-    """
-    if finger not in FINGERS:
-        raise ConfigError(f"expected a finger among {FINGERS}, found {finger!r}")
-    hand = MujocoHand(object_name, seed=seed, noise_std_n=noise_std_n)
-    u, y, _ = loop_identification_grasp(hand, [FINGERS.index(finger)], seed, n_samples, threshold_n)
-    return u[0], y[0]
-
-
-def calibrate(
-    object_name: str = "spool", finger: str = "thumb", seed: int = 0, n_samples: int = 90
-) -> Calibration:
-    """Identify the simulated plant as the paper did and compare it with the paper's.
-
-    Fits ARX(2, 2, 1) by recursive least squares to one identification grasp (seed
-    ``seed``) and measures its simulation fit on a fresh one (seed ``seed + 1``, its
-    own input).
-
-    Parameters
-    ----------
-    object_name, finger : str
-        Object of :data:`OBJECTS` and finger of :data:`FINGERS`.
-    seed : int
-        Seed of the first grasp (noise and input).
-    n_samples : int
-        Samples of the command after contact.
-    """
-    u, y = identification_grasp(object_name, finger, seed, n_samples)
-    model = fit_arx(u, y, na=2, nb=2, nk=1, dt=SAMPLE_PERIOD_S, method="rls")
-    u2, y2 = identification_grasp(object_name, finger, seed + 1, n_samples)
-    gain, tau = dc_gain_and_time_constant(model.num, model.den, SAMPLE_PERIOD_S)
-    p_gain, p_tau = dc_gain_and_time_constant(
-        [float(v) for v in PAPER_PLANT_NUM], [float(v) for v in PAPER_PLANT_DEN], SAMPLE_PERIOD_S
-    )
-    fit = model.fit_percent(u2, y2, mode="simulation")
-    return Calibration(model, gain, tau, fit, p_gain, p_tau)
 
 
 # --- offscreen view ---------------------------------------------------------------------
