@@ -277,7 +277,8 @@ def test_force_reflex_on_the_chip_lets_a_finger_open_but_not_close(elf: Path) ->
         host.send(p.message(M.COMMAND, 2, *[50.0] * 5))
         host.until(M.TELEMETRY, ack=2)
         pins.counts[:] = [839, 840, 900, 0, 1023]
-        host.read(0.15)  # the counts are read at the next tick
+        n = len(pins.ticks)  # the counts are read at the next tick: wait for it, not for time
+        assert chip.wait(lambda: len(pins.ticks) > n + 1, 5.0)
         host.send(p.message(M.COMMAND, 3, 60.0, 60.0, 40.0, 60.0, 60.0))
         t = host.until(M.TELEMETRY, ack=3)
         n = len(pins.ticks)
@@ -327,7 +328,7 @@ def test_damaged_frames_never_hang_the_board_nor_act(elf: Path) -> None:
         host.read(0.3)
         host.send(p.message(M.COMMAND, seq, *[33.0] * 5))
         valid[seq] = [33.0] * 5
-        host.read(0.3)
+        host.until(M.TELEMETRY, ack=seq, seconds=10.0)  # however slow a loaded machine is
         events = list(chip.events)
     assert all(e[0] != "reset" or e[2] != "watchdog" for e in events), events  # never hung
     assert all(isinstance(f, p.Frame) for f in host.frames)  # the board sends valid frames only
