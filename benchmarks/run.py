@@ -62,6 +62,7 @@ from graspilc.store import Store  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_mujoco  # noqa: E402
+import bench_scaling  # noqa: E402
 
 Array = npt.NDArray[np.float64]
 HERE = Path(__file__).resolve().parent
@@ -1241,6 +1242,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="folder for results.json, figures/ and the tables (default: here)")
     parser.add_argument("--compare", type=Path, default=None,
                         help="an earlier results.json: print what moved by more than 10 %%")
+    parser.add_argument("--scaling", action="store_true",
+                        help="also section 5: workers, a Dask cluster, physics-only ratio")
     args = parser.parse_args(argv)
     plan = QUICK if args.quick else FULL
     out: Path = args.out
@@ -1261,6 +1264,9 @@ def main(argv: list[str] | None = None) -> int:
           flush=True)
     results["floor"] = section_floor(plan, results["learning"])
     print(f"  done in {results['floor']['section_wall_s']:.0f} s", flush=True)
+    if args.scaling:
+        print("section 5: scaling (bench_scaling.py)", flush=True)
+        results["scaling"] = bench_scaling.section(plan.name == "quick")
     results["maxrss_mib_end"] = maxrss_mib()
     results["total_wall_s"] = time.perf_counter() - t0
     results = finite(results)
@@ -1270,6 +1276,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False) + "\n",
                                       encoding="utf-8")
     text = markdown(results)
+    if "scaling" in results:
+        text += "\n\n### 5. Scaling\n\n" + bench_scaling.markdown(results["scaling"])
     where = write_markdown(out, text)
     print(text)
     print(f"wrote {out / 'results.json'}, {figures}/*.png, tables in {where}; "

@@ -27,6 +27,10 @@ force = np.zeros(6)
 for i in range(d.ncon):
     mujoco.mj_contactForce(m, d, i, force)
 assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qfrc_spring))
+assert d.contact.geom.shape == (d.ncon, 2) and d.warning.number.size >= 8
+for name in ("geom_friction", "geom_size", "geom_rbound", "geom_aabb", "geom_solref",
+             "actuator_dynprm", "tendon_stiffness"):  # what hands.parameters writes
+    assert getattr(m, name).size
 print(mujoco.__version__, m.ntendon, m.nu, d.ncon, len(d.ten_length), d.time)
 """
 

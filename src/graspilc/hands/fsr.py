@@ -159,9 +159,40 @@ def read_force(
         Sensor channel.
     """
     f = np.asarray(force_n, dtype=float)
+    noise = None
     if noise_std_n > 0.0:
         if rng is None:
             raise DataError("noise_std_n > 0 needs a seeded numpy.random.Generator as rng")
-        # Noise only where the pad is loaded: an unloaded FSR is an open circuit.
-        f = np.where(f > 0.0, f + rng.normal(0.0, noise_std_n, size=f.shape), 0.0)
+        noise = rng.normal(0.0, noise_std_n, size=f.shape)
+    if f.ndim == 1 and f.size <= FEW_CHANNELS and spec.conductance_exponent == 1.0:
+        return _read_few(f, noise, spec)
+    if noise is not None:  # only where the pad is loaded: an unloaded FSR is an open circuit
+        f = np.where(f > 0.0, f + noise, 0.0)
     return counts_to_force(force_to_counts(f, spec), spec)
+
+
+FEW_CHANNELS = 8
+"""Up to this many channels (one hand, read every sample), :func:`read_force` works on
+Python floats: a numpy call costs more than the arithmetic of five channels."""
+
+
+def _read_few(
+    f: npt.NDArray[np.float64], noise: npt.NDArray[np.float64] | None, spec: FsrSpec
+) -> npt.NDArray[np.float64]:
+    """:func:`read_force`'s noise, ADC and conversion on a few channels.
+
+    The same IEEE operations in the same order (``round`` is ``np.rint``'s half-to-even),
+    so the same numbers bit for bit; NaN falls back to the array path and its error.
+    """
+    fs, rm, k, top = spec.full_scale_n, spec.divider_ohm, spec.k_ohm_n, spec.max_counts
+    values = f.tolist()
+    if noise is not None:
+        values = [x + n if x > 0.0 else 0.0 for x, n in zip(values, noise.tolist(), strict=True)]
+    out = []
+    for x in values:
+        if x != x:  # NaN: the array path raises the counts error
+            return counts_to_force(force_to_counts(np.array(values), spec), spec)
+        x = min(max(x, 0.0), fs)
+        c = float(round(x * rm / (x * rm + k) * top))
+        out.append(min(max(k * c / (rm * (top - c)), 0.0), fs) if c < top else fs)
+    return np.array(out)

@@ -282,20 +282,18 @@ class MujocoHand(Hand):
     def true_force_n(self) -> Array:
         """Normal contact force on each FSR pad now (N), before the sensor path."""
         m, d = self.model, self.data
-        force = np.zeros(self.n_fingers)
-        if not d.ncon:
-            return force
-        wrench = np.zeros(6)
-        # Pads never touch each other, so a contact loads at most one of them; find the
-        # pad contacts with array lookups (this runs every sample), in contact order.
-        g1, g2 = d.contact.geom1, d.contact.geom2
-        finger = np.where(
-            self._finger_of_geom[g1] >= 0, self._finger_of_geom[g1], self._finger_of_geom[g2]
-        )
-        for i in np.flatnonzero(finger >= 0):
-            mujoco.mj_contactForce(m, d, int(i), wrench)
-            force[finger[i]] += wrench[0]
-        return force
+        force = [0.0] * self.n_fingers
+        if d.ncon:
+            wrench = np.zeros(6)
+            # Pads never touch each other, so a contact loads at most one of them: find the
+            # pad contacts with one array lookup (this runs every sample), in contact order.
+            fingers = self._finger_of_geom[d.contact.geom].tolist()
+            for i, (first, second) in enumerate(fingers):
+                finger = first if first >= 0 else second
+                if finger >= 0:
+                    mujoco.mj_contactForce(m, d, i, wrench)
+                    force[finger] += float(wrench[0])
+        return np.array(force)
 
     def penetration_m(self) -> float:
         """Deepest interpenetration of any hand geom into the object now (m, >= 0)."""
