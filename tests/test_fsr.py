@@ -34,5 +34,8 @@ def test_a_hand_reads_bit_for_bit_what_the_array_path_reads():
         for i in range(0, 1024, 5):
             chunk = f[i : i + 5]
             assert array_path(chunk, None, 0.0).tobytes() == fsr.read_force(chunk).tobytes()
-    with pytest.raises(DataError, match="expected ADC counts in 0..1023"):
+    with (
+        np.errstate(invalid="ignore"),  # NaN to an integer count
+        pytest.raises(DataError, match="expected ADC counts in 0..1023"),
+    ):
         fsr.read_force(np.array([np.nan, 1.0]))
