@@ -16,7 +16,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -29,6 +28,8 @@ from graspilc.errors import ConfigError
 
 __all__ = ["CONNECT_TIMEOUT_S", "Pool", "available_cores", "versions", "open_pool"]
 
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""Environment of a local worker: one thread of BLAS and OpenMP (as Dask's workers get)."""
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for a Dask scheduler to answer (s)."""
 
@@ -70,13 +71,14 @@ PARENT_POLL_S = 0.2
 """How often a worker process checks that the campaign's process is still alive (s)."""
 
 
-def _init_worker(parent_pid: int) -> None:
+def _init_worker() -> None:
     # Ctrl+C is the parent's to handle: it stops submitting, keeps what is stored, and
     # lets the workers finish the task in hand.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # A forked worker holds the task queue's write end itself, so it never reads EOF when
-    # the parent is killed (SIGKILL, OOM): it would wait forever. Leave with the parent.
-    threading.Thread(target=_exit_with, args=(parent_pid,), daemon=True).start()
+    # A worker holds the task queue's write end itself, so it never reads EOF when the
+    # campaign's process is killed (SIGKILL, OOM): it would wait forever. Leave when the
+    # process it was started by (that one, or its forkserver, which ends with it) is gone.
+    threading.Thread(target=_exit_with, args=(os.getppid(),), daemon=True).start()
 
 
 def _exit_with(parent_pid: int) -> None:
@@ -122,19 +124,28 @@ def open_pool(workers: int | None = None, scheduler: str | None = None) -> Itera
     if n == 1:
         yield None
         return
-    # fork where it is safe (Linux): workers start in milliseconds with graspilc and
-    # MuJoCo already imported; spawn elsewhere.
-    method = "fork" if sys.platform.startswith("linux") else "spawn"
-    executor = ProcessPoolExecutor(
-        n,
-        mp_context=multiprocessing.get_context(method),
-        initializer=_init_worker,
-        initargs=(os.getpid(),),
-    )
+    # A worker is one core: a multi-threaded BLAS in each (numpy's default) spins its
+    # threads against the other workers' and made two workers no faster than one. The
+    # variables reach the workers at their start (a forkserver that has imported graspilc
+    # once, where there is one; spawn elsewhere); this process keeps its own.
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    context = multiprocessing.get_context(method)
+    if method == "forkserver":
+        multiprocessing.set_forkserver_preload(["graspilc.campaign"])
+    saved = {k: os.environ.get(k) for k in ONE_THREAD}
+    os.environ.update(ONE_THREAD)
+    executor = ProcessPoolExecutor(n, mp_context=context, initializer=_init_worker)
     try:
         # Start every worker now, before the caller starts threads (a progress display).
         for f in [executor.submit(os.getpid) for _ in range(n)]:
             f.result()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    try:
         yield Pool(executor, n, f"{n} worker processes")
     finally:
         executor.shutdown(wait=True, cancel_futures=True)
