@@ -21,7 +21,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("loop", ("loop", "calibrate")),
     (
         "studies and campaigns",
-        ("studies", "campaign", "config", "parallel", "store", "tolerance", "floor"),
+        ("studies", "campaign", "config", "parallel", "records", "store", "tolerance", "floor"),
     ),
     ("reports", ("report", "compare", "export", "studyreport", "live", "view")),
     ("cli", ("cli", "__main__")),
