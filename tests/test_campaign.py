@@ -83,17 +83,27 @@ def stored_arrays(path: Path, cid: int) -> dict:
     return {"arrays": arrays, "models": {k: (m.num, m.den) for k, m in models.items() if m}}
 
 
-def processes_naming(path: Path) -> list[int]:
-    """Live (not zombie) processes whose command line names ``path`` (Linux /proc)."""
-    found = []
+def _parents() -> dict[int, int]:
+    """Every live (not zombie) process and its parent (Linux /proc)."""
+    found = {}
     for entry in Path("/proc").glob("[0-9]*"):
         try:
-            cmdline = (entry / "cmdline").read_bytes()
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
+            state, ppid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:2]
+        except (OSError, ValueError):
             continue
-        if str(path).encode() in cmdline and state != "Z":
-            found.append(int(entry.name))
+        if state != "Z":
+            found[int(entry.name)] = int(ppid)
+    return found
+
+
+def descendants(pid: int) -> set[int]:
+    """Live processes started by ``pid``, directly or through others (a forkserver)."""
+    parents, found, todo = _parents(), set(), [pid]
+    while todo:
+        children = [c for c, p in parents.items() if p == todo[-1]]
+        todo.pop()
+        found.update(children)
+        todo += children
     return found
 
 
@@ -122,13 +132,15 @@ def test_sigkill_mid_campaign_then_resume_equals_uninterrupted_run(tmp_path):
             if proc.poll() is not None:
                 pytest.fail("the campaign finished before it could be killed; make it longer")
             time.sleep(0.02)
+        workers = descendants(proc.pid)
+        assert len(workers) >= 2  # two workers (and, on Linux, their forkserver)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
-        # its worker processes leave with it, instead of waiting forever for tasks
+        # they leave with the campaign, instead of waiting forever for tasks
         deadline = time.monotonic() + 10
-        while processes_naming(cut) and time.monotonic() < deadline:
+        while workers & set(_parents()) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert processes_naming(cut) == []
+        assert workers & set(_parents()) == set()
     finally:
         if proc.poll() is None:
             proc.kill()

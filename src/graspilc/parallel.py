@@ -71,20 +71,26 @@ PARENT_POLL_S = 0.2
 """How often a worker process checks that the campaign's process is still alive (s)."""
 
 
-def _init_worker() -> None:
+def _init_worker(campaign_pid: int) -> None:
     # Ctrl+C is the parent's to handle: it stops submitting, keeps what is stored, and
     # lets the workers finish the task in hand.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # A worker holds the task queue's write end itself, so it never reads EOF when the
-    # campaign's process is killed (SIGKILL, OOM): it would wait forever. Leave when the
-    # process it was started by (that one, or its forkserver, which ends with it) is gone.
-    threading.Thread(target=_exit_with, args=(os.getppid(),), daemon=True).start()
+    # A worker holds the task queue's write end (and the forkserver's alive pipe) itself,
+    # so it never reads EOF when the campaign's process is killed (SIGKILL, OOM) and would
+    # wait forever, keeping its forkserver alive too. Watch the campaign's process itself:
+    # a worker's parent may be the forkserver, which outlives it.
+    threading.Thread(target=_exit_with, args=(campaign_pid,), daemon=True).start()
 
 
-def _exit_with(parent_pid: int) -> None:
-    while os.getppid() == parent_pid:
+def _exit_with(campaign_pid: int) -> None:
+    while True:
+        try:
+            os.kill(campaign_pid, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # alive, another user's: cannot be ours, so ours is gone
+            os._exit(1)
         time.sleep(PARENT_POLL_S)
-    os._exit(1)
 
 
 @contextmanager
@@ -134,7 +140,9 @@ def open_pool(workers: int | None = None, scheduler: str | None = None) -> Itera
         multiprocessing.set_forkserver_preload(["graspilc.campaign"])
     saved = {k: os.environ.get(k) for k in ONE_THREAD}
     os.environ.update(ONE_THREAD)
-    executor = ProcessPoolExecutor(n, mp_context=context, initializer=_init_worker)
+    executor = ProcessPoolExecutor(
+        n, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)
+    )
     try:
         # Start every worker now, before the caller starts threads (a progress display).
         for f in [executor.submit(os.getpid) for _ in range(n)]:
