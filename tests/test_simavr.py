@@ -239,6 +239,7 @@ class RawHost:
         self.port = serial.serial_for_url(port, baudrate=115_200, timeout=0.02)
         self.reader = p.FrameReader()
         self.frames: list[p.Frame | p.ProtocolError] = []
+        self.found_at = -1  # index in frames of what until() last returned
 
     def send(self, data: bytes) -> None:
         self.port.write(data)
@@ -255,10 +256,13 @@ class RawHost:
         """Fields of the next frame of this type (telemetry: acknowledging ``ack``)."""
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            for f in self.read(0.02):
+            got = self.read(0.02)
+            for i, f in enumerate(got):
                 if isinstance(f, p.Frame) and f.type == type_:
                     fields = p.parse(f)
                     if ack is None or fields[1] == ack:
+                        # One read can bring later frames too: remember where this one is.
+                        self.found_at = len(self.frames) - len(got) + i
                         return fields
         raise AssertionError(f"no {type_.name} within {seconds} s")
 
@@ -304,7 +308,7 @@ def test_damaged_frames_never_hang_the_board_nor_act(elf: Path) -> None:
         host.until(M.CONFIG)
         host.send(p.message(M.RESET, 2, 0, 0))
         host.until(M.TELEMETRY, ack=2)
-        start = len(host.frames) - 1  # tick 0 of the trial
+        start = host.found_at  # tick 0 of the trial
         seq = 3
         for _ in range(150):
             u = [round(float(v), 2) for v in rng.uniform(0, 180, 5)]
