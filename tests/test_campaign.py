@@ -391,7 +391,7 @@ def test_the_advice_of_a_failed_design_works_and_the_target_has_the_plants_delay
     """A plant zero outside the unit circle: the paper's L is refused, norm-optimal runs."""
     from graspilc import ilc
     from graspilc.lti import relative_degree
-    from graspilc.store import ModelRecord
+    from graspilc.records import ModelRecord
 
     log = np.linspace(0.0, 1.0, 50)
     nmp = ModelRecord(

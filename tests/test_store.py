@@ -18,18 +18,18 @@ from typer.testing import CliRunner
 from graspilc import __version__
 from graspilc.cli import app
 from graspilc.errors import DataError, StoreError
-from graspilc.store import (
+from graspilc.records import (
     ARRAY_FIELDS,
-    EXPORT_COLUMNS,
-    SCHEMA_VERSION,
     DesignRecord,
     Iteration,
     IterationKey,
     ModelRecord,
-    Store,
     decode_array,
     encode_array,
 )
+from graspilc.store import Store
+from graspilc.storefile import SCHEMA_VERSION
+from graspilc.storequeries import EXPORT_COLUMNS
 
 DT = 0.0568
 N = 40

@@ -40,7 +40,8 @@ from graspilc.errors import (
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Hand
 from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.parallel import Pool
-from graspilc.store import DesignRecord, Iteration, ModelRecord, RunState, Store
+from graspilc.records import DesignRecord, Iteration, ModelRecord, RunState
+from graspilc.store import Store
 
 __all__ = [
     "IDENT_SAMPLES",

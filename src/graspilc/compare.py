@@ -30,6 +30,7 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 
 from graspilc.errors import DataError, StoreError
+from graspilc.records import CampaignInfo, IterationStats
 from graspilc.report import (
     _CSS,
     STYLE,
@@ -43,7 +44,7 @@ from graspilc.report import (
     _slug,
     _table,
 )
-from graspilc.store import DEFAULT_STORE_PATH, CampaignInfo, IterationStats, Store
+from graspilc.store import DEFAULT_STORE_PATH, Store
 
 __all__ = ["CampaignRef", "parse_ref", "Entry", "Comparison", "compare", "write_comparison"]
 

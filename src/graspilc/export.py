@@ -3,7 +3,7 @@
 :func:`export` writes one file:
 
 ``iterations`` (CSV or Parquet)
-    Long form, one row per sample, the columns of :data:`graspilc.store.EXPORT_COLUMNS`
+    Long form, one row per sample, the columns of :data:`graspilc.storequeries.EXPORT_COLUMNS`
     (units in the names: ``force_n``, ``servo_deg``, ...); :meth:`Store.export`.
 ``models`` (CSV)
     One row per identified model: sample period, ARX coefficients of ``P(z)`` in
@@ -33,7 +33,9 @@ from typing import Any
 import numpy as np
 
 from graspilc.errors import StoreError
-from graspilc.store import ARRAY_FIELDS, EXPORT_UNITS, Grouped, Store
+from graspilc.records import ARRAY_FIELDS, Grouped
+from graspilc.store import Store
+from graspilc.storequeries import EXPORT_UNITS
 
 __all__ = [
     "WHAT",

@@ -44,6 +44,7 @@ ARRAY_FIELDS: tuple[str, ...] = ("time_s", "reference", "force", "servo", "feedf
 
 Float64Array = npt.NDArray[np.float64]
 
+
 def encode_array(values: npt.ArrayLike) -> bytes:
     """Encode a 1-D array as little-endian float64 bytes (8 bytes per sample).
 

@@ -62,7 +62,7 @@ from graspilc import campaign, ilc, youla
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import DataError, GraspilcError, StoreError
 from graspilc.lti import freq_response, make_tf
-from graspilc.store import (
+from graspilc.records import (
     CampaignInfo,
     DesignRecord,
     Grouped,
@@ -70,8 +70,8 @@ from graspilc.store import (
     IterationStats,
     ModelRecord,
     RunInfo,
-    Store,
 )
+from graspilc.store import Store
 from graspilc.sysid import ArxModel
 
 __all__ = [
