@@ -16,7 +16,7 @@ Sections
    grid with separate seeds, then run as campaigns on the three MuJoCo objects with the
    same seeds and noise; numbers read back from the store.
 3. robustness: true plant gain and pole radius swept on the model-based hand, predicted
-   (:func:`graspilc.ilc.analyze`) against measured contraction, for several D and γ.
+   (:func:`graspilc.convergence.analyze`) against measured contraction, for several D and γ.
 
 A measurement, not a test: nothing here asserts on a number.
 """
@@ -53,7 +53,7 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import scipy  # noqa: E402
 
-from graspilc import campaign, ilc, loop, lti, studies, youla  # noqa: E402
+from graspilc import campaign, convergence, ilc, loop, lti, studies, youla  # noqa: E402
 from graspilc.config import CampaignConfig  # noqa: E402
 from graspilc.hands.base import SAMPLE_PERIOD_S, Fault, Hand, Reading  # noqa: E402
 from graspilc.hands.lti import UNLIMITED, LtiHand, LtiHandBatch, simulate_trials  # noqa: E402
@@ -482,7 +482,7 @@ def bench_memory(C: control.TransferFunction, P: control.TransferFunction,
 
     def analysis() -> None:
         d = paper_design(P)
-        ilc.analyze(ilc.LearningLaw(d.L, ilc.lowpass(2.0, 2, TS)), d.T, r.size)
+        convergence.analyze(ilc.LearningLaw(d.L, ilc.lowpass(2.0, 2, TS)), d.T, r.size)
         ilc.NormOptimalLaw(d.T, r.size)
 
     return {
@@ -800,12 +800,12 @@ def section_robustness(plan: Plan) -> dict[str, Any]:
                     increments[:, j] = np.linalg.norm(nxt - uf, axis=1)
                     uf = nxt
             for i, g in enumerate(gains):
-                loop_true = ilc.closed_loop(P, nominal.C, float(g))
+                loop_true = convergence.closed_loop(P, nominal.C, float(g))
                 stable = max(youla.internal_stability(lti.make_tf(
                     float(g) * lti.parts(P)[0], lti.parts(P)[1], TS), nominal.C).values()) < 1
                 with warnings.catch_warnings(), np.errstate(all="ignore"):
                     warnings.simplefilter("ignore", RuntimeWarning)
-                    a = ilc.analyze(law, loop_true, n, n_frequencies=1000)
+                    a = convergence.analyze(law, loop_true, n, n_frequencies=1000)
                 grid.append({
                     "gain": float(g), "pole_radius": radius,
                     "time_constant_s": -TS / math.log(radius),

@@ -5,7 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
-from graspilc import ilc, lti
+from graspilc import convergence, lti
 from graspilc.cli import app
 from graspilc.errors import DataError
 from graspilc.floor import Floor, replay
@@ -35,7 +35,7 @@ def test_replayed_spread_is_the_sensor_noise_through_the_loop():
     hand = LtiHand(d.P, seed=3, noise_std_n=sigma, servo_resolution_deg=0.0, sensor=None)
     r = force_reference(10.0, n, d.dt)[None, :]
     floors = replay(hand, [0], [d.C], r, np.zeros_like(r), 40, list(range(40)), [2])
-    T = lti.lifted(ilc.closed_loop(d.P, d.C), n)
+    T = lti.lifted(convergence.closed_loop(d.P, d.C), n)
     expected = sigma * np.linalg.norm(np.eye(n) - T)
     assert_allclose(floors[0].grasp_to_grasp_n, expected, rtol=0.1)
     # the repeatable part is the feedback-only error (I - T) r once the approach's

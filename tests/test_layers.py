@@ -16,7 +16,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "graspilc"
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("graspilc", "errors", "objects")),
-    ("maths", ("lti", "sysid", "youla", "ilc", "tuning", "paper")),
+    ("maths", ("lti", "sysid", "youla", "ilc", "convergence", "divergence", "tuning", "paper")),
     ("hands", ("hands", "hands.*")),
     ("loop", ("loop", "calibrate")),
     (

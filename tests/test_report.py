@@ -11,7 +11,7 @@ import pytest
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
-from graspilc import ilc, youla
+from graspilc import convergence, ilc, youla
 from graspilc.cli import app
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError, StoreError
@@ -74,7 +74,7 @@ def write_campaign(
             ),
         )
         for run, plant_gain in enumerate(PLANT_GAINS[: config.runs]):
-            true_loop = ilc.closed_loop(P, d.C, plant_gain * (1.0 + 0.05 * oi))
+            true_loop = convergence.closed_loop(P, d.C, plant_gain * (1.0 + 0.05 * oi))
             uf = np.zeros(N)
             for j in range(stored[obj]):
                 force = apply(true_loop, r + uf) + rng.normal(0.0, NOISE_N, N)

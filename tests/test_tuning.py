@@ -1,11 +1,11 @@
 """The learning filter designed from the model (graspilc.tuning) and the prediction it
-rests on (graspilc.ilc.predict), against what the code measures."""
+rests on (graspilc.convergence.predict), against what the code measures."""
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from graspilc import ilc, lti, tuning, youla
+from graspilc import convergence, ilc, lti, tuning, youla
 from graspilc.errors import DesignError
 from graspilc.loop import force_reference
 from graspilc.paper import paper_design
@@ -39,9 +39,9 @@ def test_prediction_equals_the_mean_and_spread_of_simulated_learning():
     r = force_reference(10.0, N, d.dt)
     D = ilc.lowpass(3.0, 2, d.dt)
     law = ilc.LearningLaw(d.L, D, 1.0, decay_from=2)
-    true = ilc.closed_loop(d.P, d.C, 0.8)
+    true = convergence.closed_loop(d.P, d.C, 0.8)
     sigma, runs, K = 0.1, 400, 6
-    pred = ilc.predict(law, true, r, K, sigma)
+    pred = convergence.predict(law, true, r, K, sigma)
     Tl = lti.lifted(true, N)
     W = np.eye(N) - Tl
     rng = np.random.default_rng(0)

@@ -27,7 +27,7 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import ilc, loop, sysid, tuning, youla
+from graspilc import divergence, ilc, loop, sysid, tuning, youla
 from graspilc.config import CampaignConfig
 from graspilc.errors import (
     ConfigError,
@@ -308,7 +308,7 @@ def learning_design(
 
 
 def next_feedforward(
-    law: ilc.Law, guard: ilc.DivergenceGuard, uf: Array, error: Array, iteration: int = 0
+    law: ilc.Law, guard: divergence.DivergenceGuard, uf: Array, error: Array, iteration: int = 0
 ) -> Array:
     """The law's update after trial ``iteration``, or the best feedforward once the guard
     has tripped."""
@@ -567,7 +567,7 @@ def learn(
     plans, k_last = plan.plans, config.iterations
     uf = np.zeros((len(plans), config.samples))
     growth = float("inf") if config.divergence_growth is None else config.divergence_growth
-    guards = [ilc.DivergenceGuard(growth=growth) for _ in plans]
+    guards = [divergence.DivergenceGuard(growth=growth) for _ in plans]
     norms: list[list[float]] = [[] for _ in plans]
     start_at = failed_in_a_row = 0
 
@@ -582,7 +582,7 @@ def learn(
             assert s is not None
             guard_state = dict(s.guard)
             norms[i] = list(guard_state.pop("norms", []))
-            guards[i] = ilc.DivergenceGuard.from_dict(guard_state)
+            guards[i] = divergence.DivergenceGuard.from_dict(guard_state)
             if s.feedforward is not None and s.error is not None:
                 uf[i] = next_feedforward(
                     plans[i].law, guards[i], s.feedforward, s.error, s.memory_iteration or 0
@@ -672,7 +672,7 @@ def _stop_reason(norms: list[float], tol: float | None) -> str | None:
 
 def _should_stop(
     config: CampaignConfig,
-    guards: list[ilc.DivergenceGuard],
+    guards: list[divergence.DivergenceGuard],
     norms: list[list[float]],
     failed_in_a_row: int,
 ) -> list[str] | None:

@@ -151,9 +151,10 @@ def printed_learning(iterations: int = 40) -> PrintedLearning:
     """Learn with the printed L and C on the printed plant (the campaign's reference).
 
     The law is the paper's ``uf_j = uf_{j-1} + L e_{j-1}`` (γ = 1, no D), analysed by
-    :func:`graspilc.ilc.analyze` on the lifted loop, so it is what the code would do.
+    :func:`graspilc.convergence.analyze` on the lifted loop, so it is what the code would do.
     """
-    from graspilc.ilc import LearningLaw, analyze, closed_loop
+    from graspilc.convergence import analyze, closed_loop
+    from graspilc.ilc import LearningLaw
     from graspilc.objects import force_reference
 
     P = _printed_tf(PAPER_PLANT_NUM, PAPER_PLANT_DEN)

@@ -16,7 +16,7 @@ object and finger the figures are, named ``{kind}_{object}_{finger}.png`` / ``.s
     loop's phase below, with the gain and phase margins marked at their crossovers.
 ``convergence``
     The convergence bound of the campaign's learning law, analysed with the stored
-    design's closed loop T as the true loop (:func:`graspilc.ilc.analyze`).
+    design's closed loop T as the true loop (:func:`graspilc.convergence.analyze`).
 ``force_time``
     Measured force against the reference (N) over time (s) for iterations 0, 1, 2 and
     the last one: mean over the ``ok`` runs with the min-max band.
@@ -58,7 +58,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from graspilc import campaign, ilc, youla
+from graspilc import campaign, convergence, ilc, youla
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import DataError, GraspilcError, StoreError
 from graspilc.lti import freq_response, make_tf
@@ -653,7 +653,7 @@ class Prediction:
     noise_free_n : ndarray
         ``||e_j||`` of the analysis from the measured mean error of iteration 0.
     with_noise_n : ndarray
-        Expected ``sqrt(E||e_j||²)`` with the sensor noise σ (:func:`graspilc.ilc.predict`:
+        Expected ``sqrt(E||e_j||²)`` with the sensor noise σ (:func:`graspilc.convergence.predict`:
         it enters the error through ``I - T`` and the learning through the law).
     noise_std_n : float or None
         σ (N) used; None when the backend's is unknown (a real hand).
@@ -698,15 +698,15 @@ def predict(p: _Pair, report: _Report, last: int) -> Prediction:
     # The noise the design assumed (identified from the model's residual), else the
     # configured or simulated sensor's; a real hand without a design: unknown.
     sigma = learning.get("noise_std_n", _noise_std(config))
-    predicted = ilc.predict(
+    predicted = convergence.predict(
         law,
-        ilc.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C),
+        convergence.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C),
         ref.mean(axis=0),
         last,
         0.0 if sigma is None else float(sigma),
         initial_error=errors.mean(axis=0),
     )
-    assert isinstance(predicted, ilc.Prediction)
+    assert isinstance(predicted, convergence.Prediction)
     return Prediction(
         np.arange(last + 1.0),
         predicted.noise_free_norms,
@@ -888,11 +888,11 @@ def _convergence_figure(p: _Pair, report: _Report, data: Sidecar) -> tuple[Figur
     for g in PLANT_GAINS if p.model is not None else (1.0,):
         # The true loop: the identified plant with its gain off by g (or the design's T).
         true_loop = (
-            ilc.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C, g)
+            convergence.closed_loop(make_tf(p.model.num, p.model.den, p.model.dt), C, g)
             if p.model is not None
             else make_tf(*p.design.T, p.design.dt)
         )
-        a = ilc.analyze(law, true_loop, config.samples)
+        a = convergence.analyze(law, true_loop, config.samples)
         _line(
             ax,
             data,

@@ -3,7 +3,7 @@
 :func:`study` designs the paper's loop for a plant, builds a law, and runs it on a
 batch of identified-model hands (:class:`~graspilc.hands.lti.LtiHandBatch`), each with
 its own plant gain error and sensor noise (:func:`monte_carlo`), next to what the lifted
-analysis and :func:`graspilc.ilc.predict` expect. It drives hands, so it sits above the
+analysis and :func:`graspilc.convergence.predict` expect. It drives hands, so it sits above the
 laws, the hands and the loop.
 """
 
@@ -19,27 +19,25 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import lti
-from graspilc.errors import DataError
-from graspilc.hands.lti import LtiHandBatch
-from graspilc.ilc import (
+from graspilc.convergence import (
     ConvergenceAnalysis,
-    DivergenceGuard,
-    Law,
-    LawName,
     Prediction,
-    _gain_plant,
     analyze,
     closed_loop,
-    lowpass,
-    make_law,
     predict,
+    scaled_plant,
 )
+from graspilc.divergence import DivergenceGuard
+from graspilc.errors import DataError
+from graspilc.hands.lti import LtiHandBatch
+from graspilc.ilc import Law, LawName, lowpass, make_law
 from graspilc.objects import RISE_S, force_reference
 from graspilc.youla import closed_loop_maps, design, target_from_poles
 
 __all__ = ["StudyResult", "monte_carlo", "study"]
 
 Array = npt.NDArray[np.float64]
+
 
 @dataclass(frozen=True)
 class StudyResult:
@@ -50,8 +48,8 @@ class StudyResult:
     error_norms : ndarray, shape (runs, iterations + 1)
         2-norm of ``r - y`` of every trial (N); column 0 is feedback alone.
     predicted_error_norms : ndarray, shape (iterations + 1,)
-        Expected error norm from :func:`graspilc.ilc.predict` at the nominal gain, the gain schedule
-        and the sensor noise included (N).
+        Expected error norm from :func:`graspilc.convergence.predict` at the nominal gain,
+        the gain schedule and the sensor noise included (N).
     analysis : ConvergenceAnalysis
         Of the law on the loop with the nominal plant gain.
     plant_gains : ndarray, shape (runs,)
@@ -202,7 +200,7 @@ def monte_carlo(
     # force and servo state, which (I - T) r alone does not describe
     e0 = first_error.mean(axis=0) if first_error is not None else None
     step = float(hand_options.get("servo_resolution_deg", hands.servo_resolution_deg))
-    ps = lti.make_tf(*closed_loop_maps(_gain_plant(P, plant_gain), C)["PS"], float(P.dt))
+    ps = lti.make_tf(*closed_loop_maps(scaled_plant(P, plant_gain), C)["PS"], float(P.dt))
     pred = predict(
         law, loop_, r, iterations, noise, initial_error=e0, input_noise=([ps], step / math.sqrt(12))
     )

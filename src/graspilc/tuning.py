@@ -4,7 +4,7 @@ The paper's law ``uf_j = D (uf_{j-1} + γ_j L e_{j-1})`` has two settings the mo
 can decide instead of a constant: the robustness filter D (a zero-phase Butterworth
 cutoff, or none) and the gain schedule (γ constant, or decaying from some iteration on
 so that later updates average the grasps' non-repeating error). Every candidate is
-judged on what it predicts (:func:`graspilc.ilc.predict`, the code's own updates
+judged on what it predicts (:func:`graspilc.convergence.predict`, the code's own updates
 lifted) over an uncertainty set of plants around the identified one:
 
 - **robustness**: the monotone-convergence bound ``sup_ω |D_eff (1 - γ L T_i)|`` on
@@ -38,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import ilc, lti, sysid
+from graspilc.convergence import closed_loop, predict
 from graspilc.errors import DesignError
 
 __all__ = [
@@ -315,7 +316,7 @@ def _evaluate(
     omega: Array,
 ) -> Candidate:
     bound = max(float(np.max(np.abs(law.frequency_map(T, omega)))) for T in robust_loops)
-    preds = ilc.predict(law, list(loops), reference, iterations, noise_std_n)
+    preds = predict(law, list(loops), reference, iterations, noise_std_n)
     assert isinstance(preds, list)
     conv = [p.converged_n(converged_from) for p in preds]
     worst = int(np.argmax(conv))
@@ -380,9 +381,9 @@ def design_learning(
     dt = float(P.dt)
     nyquist = 0.5 / dt
     g = uncertainty.gain_error
-    loops = [ilc.closed_loop(P, C)] + [ilc.closed_loop(P, C, 1.0 + s * g) for s in (-1.0, 1.0)]
+    loops = [closed_loop(P, C)] + [closed_loop(P, C, 1.0 + s * g) for s in (-1.0, 1.0)]
     loops = loops if g > 0 else loops[:1]
-    robust = loops + [ilc.closed_loop(Pi, C) for Pi in uncertainty.plants]
+    robust = loops + [closed_loop(Pi, C) for Pi in uncertainty.plants]
     omega = lti.nyquist_grid(dt, 600)
     cut_options: list[float | None] = (
         [None] + [c for c in CUTOFFS_HZ if c < 0.8 * nyquist]

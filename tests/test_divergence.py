@@ -1,0 +1,65 @@
+"""The divergence guard: it trips on a growing error, keeps the best, and resumes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from graspilc import divergence, ilc, loop
+from graspilc.errors import DataError
+from graspilc.hands.base import SafetyLimits
+from graspilc.hands.lti import LtiHand
+
+N = 90
+R = np.full(N, 10.0)
+
+
+def test_guard_trips_on_three_times_the_plant_gain_and_keeps_the_best(paper_design):
+    d = paper_design
+    law = ilc.LearningLaw(d.L)
+    # the rig's realism; the reflex is set above the FSR's full scale so that no trial
+    # faults and the guard is the only protection
+    hand = LtiHand(
+        d.P, seed=1, noise_std_n=0.05, plant_gain_error=3.0, limits=SafetyLimits(force_limit_n=25.0)
+    )
+    guard = divergence.DivergenceGuard(growth=0.05, patience=2)
+    uf = np.zeros(N)
+    seen = []
+    for _ in range(10):
+        log = loop.run_trial(hand, [0], [d.C], R, uf)
+        assert log.ok
+        norm = float(np.linalg.norm(log.error_n[0]))
+        seen.append((norm, uf.copy()))
+        if not guard.observe(norm, uf):
+            break
+        uf = law.update(uf, log.error_n[0])
+    assert guard.tripped
+    assert len(seen) == 3  # two consecutive increases after the first trial
+    best = min(range(len(seen)), key=lambda j: seen[j][0])
+    assert guard.best_iteration == best == 0
+    assert_allclose(guard.best_feedforward, seen[best][1], atol=0)
+    assert "grew by more than 5% for 2 consecutive iterations" in guard.reason
+    assert "keeping the feedforward of iteration 0" in guard.reason
+    assert not guard.observe(0.0, np.zeros(N))  # stays tripped
+
+
+def test_guard_state_round_trips_through_json_and_resumes():
+    norms = [10.0, 6.0, 7.0, 6.5, 7.0, 7.5, 9.0]
+    ffs = [np.full(3, float(j)) for j in range(len(norms))]
+    straight = divergence.DivergenceGuard()
+    for n, f in zip(norms, ffs, strict=True):
+        straight.observe(n, f)
+    resumed = divergence.DivergenceGuard()
+    for n, f in zip(norms[:4], ffs[:4], strict=True):
+        resumed.observe(n, f)
+    resumed = divergence.DivergenceGuard.from_dict(json.loads(json.dumps(resumed.to_dict())))
+    for n, f in zip(norms[4:], ffs[4:], strict=True):
+        resumed.observe(n, f)
+    assert straight.tripped and resumed.tripped
+    assert resumed.to_dict() == straight.to_dict()
+    assert straight.best_iteration == 1
+    with pytest.raises(DataError, match="to_dict"):
+        divergence.DivergenceGuard.from_dict({"growth": 0.05})
