@@ -29,7 +29,7 @@ from graspilc.records import (
 )
 from graspilc.store import Store
 from graspilc.storefile import SCHEMA_VERSION
-from graspilc.storequeries import EXPORT_COLUMNS
+from graspilc.storequeries import EXPORT_COLUMNS, StoreQueries
 
 DT = 0.0568
 N = 40
@@ -336,6 +336,45 @@ def test_foreign_or_damaged_file_is_refused_and_unchanged(
     assert (path.read_bytes(), path.stat().st_mtime_ns) == before
     if make is not _damaged_store:  # SQLite may add its -wal/-shm files to a graspilc store
         assert sorted(p.name for p in tmp_path.iterdir()) == ["given.sqlite"]
+
+
+def test_every_query_of_a_read_only_store_changes_no_byte(
+    filled: tuple[Path, int], tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """The read side (StoreQueries) answers a store opened read-only and writes nothing."""
+    path, cid = filled
+    with Store(path) as store:
+        study = store.create_study("tolerance", {"samples": 1})
+        store.add_study_sample(study, 0, cid, {"gain": 1.0})
+    folder, out = path.parent, tmp_path_factory.mktemp("export") / "c.csv"
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in folder.iterdir()}
+    calls = {
+        "holder": lambda s: s.holder(cid),
+        "campaign": lambda s: s.campaign(cid),
+        "campaigns": lambda s: s.campaigns(),
+        "model": lambda s: s.model(cid, "spool", "thumb"),
+        "design": lambda s: s.design(cid, "spool", "thumb"),
+        "done": lambda s: s.done(cid),
+        "run_state": lambda s: s.run_state(cid, "ball", "thumb", 2),
+        "runs": lambda s: s.runs(cid),
+        "iterations": lambda s: s.iterations(cid),
+        "iteration_stats": lambda s: s.iteration_stats(cid),
+        "study": lambda s: s.study(study),
+        "studies": lambda s: s.studies(),
+        "export": lambda s: s.export(cid, out),
+    }
+    assert set(calls) == {n for n in vars(StoreQueries) if not n.startswith("_")}
+    with Store(path, readonly=True) as store:
+        answers = {name: call(store) for name, call in calls.items()}
+        with pytest.raises(StoreError, match="read-only here"):
+            store.set_status(cid, "failed")
+    after = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in folder.iterdir()}
+    assert after == before
+    assert answers["holder"] is None and answers["model"] is None
+    assert answers["run_state"].stop_reason == "converged: improvement 0.8% < 1%"
+    assert len(answers["done"]) == len(plan()) and answers["campaign"].status == "finished"
+    assert [s.campaign_id for s in answers["studies"][0].samples] == [cid]
+    assert len(out.read_text().splitlines()) == 1 + len(plan()) * N
 
 
 # --- export ----------------------------------------------------------------------------
