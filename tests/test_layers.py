@@ -34,7 +34,22 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "floor",
         ),
     ),
-    ("reports", ("report", "compare", "export", "studyreport", "live", "view")),
+    (
+        "reports",
+        (
+            "report",
+            "reportdata",
+            "designfigures",
+            "learningfigures",
+            "plotting",
+            "tables",
+            "compare",
+            "export",
+            "studyreport",
+            "live",
+            "view",
+        ),
+    ),
     ("cli", ("cli", "__main__")),
 )
 """Each layer and its modules (relative to ``graspilc``; ``hands.*`` is every backend)."""

@@ -426,13 +426,14 @@ def test_a_disagreeing_prediction_is_said_on_the_figure_and_the_page(tmp_path: P
 
 
 def test_sidecar_is_what_the_figure_draws(full: tuple[Store, int, Path]) -> None:
-    from graspilc import report as rp
+    from graspilc.report import FIGURE_MAKERS
+    from graspilc.reportdata import collect
 
     store, cid, _ = full
-    collected = rp._collect(store, cid)
+    collected = collect(store, cid)
     for kind in ("force_time", "loop", "error_norm"):
         data: dict = {}
-        fig, _ = rp._MAKERS[kind](collected.pairs[0], collected, data)
+        fig, _ = FIGURE_MAKERS[kind](collected.pairs[0], collected, data)
         drawn = [(line.get_xdata(), line.get_ydata()) for ax in fig.axes for line in ax.lines]
         series = [v for v in data.values() if isinstance(v, dict) and "y" in v]
         assert series

@@ -30,21 +30,10 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 
 from graspilc.errors import DataError, StoreError
+from graspilc.plotting import STYLE, Sidecar, new_figure, plot_band, plot_line, save_figure, slug
 from graspilc.records import CampaignInfo, IterationStats
-from graspilc.report import (
-    _CSS,
-    STYLE,
-    Sidecar,
-    _band,
-    _flatten,
-    _line,
-    _new_figure,
-    _save,
-    _setting,
-    _slug,
-    _table,
-)
 from graspilc.store import DEFAULT_STORE_PATH, Store
+from graspilc.tables import CSS, flatten, format_setting, html_table
 
 __all__ = ["CampaignRef", "parse_ref", "Entry", "Comparison", "compare", "write_comparison"]
 
@@ -147,7 +136,7 @@ def _stat(s: IterationStats) -> dict[str, Any]:
 
 def _differing(infos: Sequence[CampaignInfo]) -> dict[str, list[Any]]:
     """Configuration fields (flattened, dotted) whose values are not all equal."""
-    flat = [dict(_flatten(i.config)) for i in infos]
+    flat = [dict(flatten(i.config)) for i in infos]
     keys = list(dict.fromkeys(k for f in flat for k in f))
     missing = object()
     out = {}
@@ -189,7 +178,7 @@ def compare(refs: Sequence[CampaignRef]) -> Comparison:
 
 
 def _error_norm_figure(c: Comparison, obj: str, finger: str, data: Sidecar) -> Any:
-    fig, (ax,) = _new_figure()
+    fig, (ax,) = new_figure()
     for k, e in enumerate(c.entries):
         series = e.series(obj, finger)
         if not series:
@@ -198,8 +187,8 @@ def _error_norm_figure(c: Comparison, obj: str, finger: str, data: Sidecar) -> A
         mean, low, high = (
             np.array([getattr(s, a) for s in series]) for a in ("mean", "min", "max")
         )
-        _band(ax, data, f"{e.name}_band_n", it, low, high, f"C{k}")
-        _line(
+        plot_band(ax, data, f"{e.name}_band_n", it, low, high, f"C{k}")
+        plot_line(
             ax,
             data,
             f"{e.name}_mean_n",
@@ -219,7 +208,7 @@ def _error_norm_figure(c: Comparison, obj: str, finger: str, data: Sidecar) -> A
 
 
 def _converged_figure(c: Comparison, data: Sidecar) -> Any:
-    fig, (ax,) = _new_figure()
+    fig, (ax,) = new_figure()
     width = 0.8 / len(c.entries)
     x = np.arange(len(c.pairs), dtype=float)
     for k, e in enumerate(c.entries):
@@ -266,11 +255,11 @@ def write_comparison(c: Comparison, out_dir: str | Path) -> Path:
             for obj, finger in c.pairs:
                 data: Sidecar = {}
                 fig = _error_norm_figure(c, obj, finger, data)
-                stem = f"compare_error_norm_{_slug(obj)}_{_slug(finger)}"
-                _save(fig, folder, stem, data)
+                stem = f"compare_error_norm_{slug(obj)}_{slug(finger)}"
+                save_figure(fig, folder, stem, data)
                 stems.append(stem)
             data = {}
-            _save(_converged_figure(c, data), folder, "compare_converged", data)
+            save_figure(_converged_figure(c, data), folder, "compare_converged", data)
             stems.append("compare_converged")
         numbers = c.as_dict()
         rows = [
@@ -291,23 +280,23 @@ def write_comparison(c: Comparison, out_dir: str | Path) -> Path:
         parts = [
             "<!DOCTYPE html>",
             '<html lang="en"><head><meta charset="utf-8">',
-            f"<title>graspilc comparison</title><style>{_CSS}</style></head><body>",
+            f"<title>graspilc comparison</title><style>{CSS}</style></head><body>",
             "<h1>graspilc: campaigns compared</h1>",
-            _table(
+            html_table(
                 ["name", "campaign", "status", "created"],
                 [[x.name, x.ref.label, x.info.status, x.info.created] for x in c.entries],
                 "campaign-table",
                 numeric=[False] * 4,
             ),
             '<h2 id="differing">Settings that differ</h2>',
-            _table(
+            html_table(
                 ["setting", *(x.name for x in c.entries)],
-                [[k, *(_setting(v) for v in vs)] for k, vs in c.differing.items()],
+                [[k, *(format_setting(v) for v in vs)] for k, vs in c.differing.items()],
                 "differing-table",
                 numeric=[False] * (1 + len(c.entries)),
             ),
             '<h2 id="converged">Converged error</h2>',
-            _table(
+            html_table(
                 [
                     "object",
                     "finger",
