@@ -1,7 +1,7 @@
 """Scaling and physics cost of a campaign: workers, a Dask cluster, and mj_step's share.
 
 Run ``.venv/bin/python benchmarks/bench_scaling.py [--repeats 3] [--quick] [--json FILE]``
-(about 3 minutes on 2 cores; ``--quick``: one object, under a minute), or as a section of
+(about 3 minutes on 2 cores; ``--quick``: one object, under a minute), or as section 5 of
 ``benchmarks/run.py --scaling``. A measurement, not a test: nothing here asserts on a number.
 
 1. scaling: the default campaign (:class:`graspilc.config.CampaignConfig`) through
@@ -38,12 +38,12 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from graspilc import campaign, loop, youla
+from common import TS, Plan, paper_design
+from graspilc import campaign, loop
 from graspilc.config import CampaignConfig
 from graspilc.hands import fsr
 from graspilc.hands import mujoco as hand_module
 from graspilc.hands.mujoco import MujocoHand
-from graspilc.lti import make_tf
 from graspilc.parallel import Pool, open_pool
 from graspilc.store import Store
 
@@ -240,9 +240,7 @@ def physics(config: CampaignConfig) -> dict[str, Any]:
 
 def solver(repeats: int = 2) -> dict[str, Any]:
     """Each solver setting's FSR counts against the nominal ones, and its mj_step time."""
-    d = youla.design(
-        make_tf(*campaign.PAPER_PLANT, 0.0568), youla.target_from_poles([-3.0, -3.0], 0.0568, 1)
-    )
+    d = paper_design()
     cases = [("spool", [0, 1, 2, 3, 4]), ("spool", [0]), ("ball", [0]), ("dowel", [0])]
     reference: dict[int, np.ndarray] = {}
     out: dict[str, Any] = {}
@@ -255,7 +253,7 @@ def solver(repeats: int = 2) -> dict[str, Any]:
             spec = hand_module.OBJECTS[obj]
             r = np.array(
                 [
-                    loop.force_reference(spec.reference_n(hand_module.FINGERS[f]), 90, 0.0568)
+                    loop.force_reference(spec.reference_n(hand_module.FINGERS[f]), 90, TS)
                     for f in fingers
                 ]
             )
@@ -274,8 +272,8 @@ def solver(repeats: int = 2) -> dict[str, Any]:
     return out
 
 
-def section(quick: bool = False, repeats: int = 3) -> dict[str, Any]:
-    """Every measurement of this file (the hook of ``benchmarks/run.py --scaling``)."""
+def measure(quick: bool = False, repeats: int = 3) -> dict[str, Any]:
+    """Every measurement of this file: one object and one round when ``quick``."""
     config = CampaignConfig(objects=["spool"], runs=4) if quick else CampaignConfig()
     t0 = time.perf_counter()
     result = {
@@ -291,8 +289,8 @@ def section(quick: bool = False, repeats: int = 3) -> dict[str, Any]:
     return result
 
 
-def markdown(res: dict[str, Any]) -> str:
-    """The section's tables."""
+def tables(res: dict[str, Any]) -> str:
+    """The tables of :func:`measure`'s results, in markdown."""
     sc, ph = res["scaling"], res["physics"]
     lines = [
         f"Campaign: {res['campaign']}; {res['cores']} cores; load average at start "
@@ -338,6 +336,16 @@ def markdown(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def section(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
+    """Section 5 of ``benchmarks/run.py`` (``results``, the run's other sections, unused)."""
+    return measure(plan.name == "quick")
+
+
+def markdown(results: dict[str, Any]) -> list[str]:
+    """Section 5's tables, in markdown lines."""
+    return ["", "", "### 5. Scaling", "", tables(results["scaling"])]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Measure, print the tables, optionally write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
@@ -345,11 +353,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="rounds of the scaling runs")
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     args = parser.parse_args(argv)
-    res = section(args.quick, args.repeats)
+    res = measure(args.quick, args.repeats)
     if args.json is not None:
         strip = json.loads(json.dumps(res, default=lambda o: None))
         args.json.write_text(json.dumps(strip, indent=1) + "\n", encoding="utf-8")
-    print(markdown(res))
+    print(tables(res))
     return 0
 
 

@@ -27,16 +27,29 @@ def _numbers(x: Any) -> list[float]:
     return []
 
 
-@pytest.mark.slow
-def test_quick_benchmark_writes_every_section(tmp_path: Path) -> None:
+def _bench(script: str, out: Path, *options: str) -> None:
+    """Run ``benchmarks/<script> --quick --out <out>``; it must succeed."""
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--quick", "--out", str(tmp_path)],
+        [sys.executable, str(ROOT / "benchmarks" / script), "--quick", "--out", str(out), *options],
         capture_output=True,
         text=True,
         timeout=600,
         cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder of one ``benchmarks/run.py --quick``."""
+    out = tmp_path_factory.mktemp("bench")
+    _bench("run.py", out)
+    return out
+
+
+@pytest.mark.slow
+def test_quick_benchmark_writes_every_section(quick_run: Path) -> None:
+    tmp_path = quick_run
     results = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
     assert results["plan"] == "quick"
     for section in SECTIONS:
@@ -77,3 +90,35 @@ def test_quick_benchmark_writes_every_section(tmp_path: Path) -> None:
         figure = tmp_path / "figures" / name
         assert figure.exists() and figure.stat().st_size > 1000, name
     assert (tmp_path / "summary.md").exists()
+
+
+def _without_timings(x: Any) -> Any:
+    """A results tree without its wall times (the only numbers a rerun may change)."""
+    if isinstance(x, dict):
+        return {k: _without_timings(v) for k, v in x.items() if "wall" not in k}
+    if isinstance(x, list):
+        return [_without_timings(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_one_section_alone_keeps_the_others(quick_run: Path, tmp_path: Path) -> None:
+    for name in ("results.json", "summary.md"):
+        (tmp_path / name).write_bytes((quick_run / name).read_bytes())
+    before = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
+    _bench("bench_robustness.py", tmp_path)  # the same as run.py --only robustness
+    after = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
+    assert after["kept_from"] == {
+        "date_utc": before["machine"]["date_utc"],
+        "git_commit": before["machine"]["git_commit"],
+        "sections": ["speed", "learning", "floor"],
+    }
+    assert list(after) == [*list(before)[:3], "kept_from", *list(before)[3:]]
+    for section in ("speed", "learning", "floor"):
+        assert after[section] == before[section], section
+    # the model-hand sweep is deterministic: measured again, the same numbers
+    assert _without_timings(after["robustness"]) == _without_timings(before["robustness"])
+    summary = (tmp_path / "summary.md").read_text(encoding="utf-8")
+    assert "Sections speed, learning, floor kept from the run of" in summary
+    for title in ("### 1. Speed", "### 2. Learning", "### 3. Robustness", "### 4. Achievable"):
+        assert title in summary, title
