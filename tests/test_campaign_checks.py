@@ -13,7 +13,8 @@ from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
 from graspilc import campaign
-from graspilc.cli import app, percent_change
+from graspilc.cli import app
+from graspilc.cli.campaigns import percent_change
 from graspilc.config import load_config, make_config
 from graspilc.errors import ConfigError
 from graspilc.hands.base import Reading

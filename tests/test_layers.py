@@ -50,7 +50,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "view",
         ),
     ),
-    ("cli", ("cli", "__main__")),
+    ("cli", ("cli", "cli.*", "__main__")),
 )
 """Each layer and its modules (relative to ``graspilc``; ``hands.*`` is every backend)."""
 
@@ -145,8 +145,7 @@ def test_every_module_has_a_layer():
 def test_the_check_sees_an_upward_import_and_a_design_in_a_hand():
     upward = {"graspilc.hands.lti": [(7, "graspilc.loop")], "graspilc.loop": []}
     assert violations(upward) == [
-        "graspilc.hands.lti:7 imports graspilc.loop: hands (layer 2) may not import loop "
-        "(layer 3)"
+        "graspilc.hands.lti:7 imports graspilc.loop: hands (layer 2) may not import loop (layer 3)"
     ]
     design = {"graspilc.hands.mujoco": [(3, "graspilc.sysid"), (4, "graspilc.lti")]}
     assert len(violations(design)) == 1 and "sysid" in violations(design)[0]

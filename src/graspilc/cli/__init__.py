@@ -1,0 +1,86 @@
+"""Command line of graspilc: parse, call one library function, print.
+
+Errors that graspilc raises on purpose exit with status 2 and their message on stderr.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import typer
+
+from graspilc.cli import campaigns, design, figures, hand, identify, runs, study
+
+__all__ = ["app"]
+
+app = typer.Typer(
+    no_args_is_help=True,
+    add_completion=False,
+    help=__doc__,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        from graspilc import __version__
+
+        sys.stdout.write(f"graspilc {__version__}\n")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_show_version, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """Command line of graspilc: parse, call one library function, print."""
+
+
+def _flags_show_no_type() -> None:
+    """A flag takes no value: show no ``<bool>`` type beside it in ``--help``.
+
+    Newer Typer versions label every option with its type, flags included; this keeps
+    the label for options that take a value and drops it for flags.
+    """
+    option = typer.core.TyperOption
+    shown = getattr(option, "display_type_rich", None)
+    if shown is None:
+        return
+
+    def display(self: Any, ctx: Any) -> str | None:
+        return None if self.is_flag else shown(self, ctx)
+
+    option.display_type_rich = display  # type: ignore[method-assign]
+
+
+_flags_show_no_type()
+
+hand_app = typer.Typer(no_args_is_help=True, help="Talk to a real hand over a serial port.")
+app.add_typer(hand_app, name="hand")
+runs_app = typer.Typer(no_args_is_help=True, help="Inspect and export stored campaigns.")
+app.add_typer(runs_app, name="runs")
+
+# The command tree, in the order `graspilc --help` lists it; each command's module says
+# what it does (design: a plant model; campaigns: grasps; runs: the store; figures:
+# pictures and pages; hand: the real hand and its emulators; study: tolerance studies).
+app.command()(design.reproduce)
+app.command()(campaigns.run)
+app.command()(design.design)
+app.command()(identify.identify)
+runs_app.command("list")(runs.runs_list)
+runs_app.command("show")(runs.runs_show)
+runs_app.command("delete")(runs.runs_delete)
+runs_app.command("export")(runs.runs_export)
+app.command()(figures.view)
+app.command()(figures.report)
+app.command("compare")(figures.compare_campaigns)
+app.command()(hand.ports)
+hand_app.command("check")(hand.hand_check)
+hand_app.command("calibrate")(hand.hand_calibrate)
+app.command()(hand.emulate)
+app.command()(design.simulate)
+app.command()(campaigns.floor)
+app.command()(study.study)

@@ -1,0 +1,225 @@
+"""Commands for the real hand and its emulators: ``ports``, ``hand``, ``emulate``.
+
+``hand check`` and ``hand calibrate`` talk to the board over a serial port; ``emulate``
+puts a Python twin of the firmware, or the AVR build on simavr, on a pseudo-terminal.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import typer
+from rich.markup import escape
+
+from graspilc.cli.options import floats
+from graspilc.cli.output import console, err_console, fail, print_json, run_or_fail
+
+__all__ = ["emulate", "hand_calibrate", "hand_check", "ports"]
+
+
+def ports(as_json: bool = typer.Option(False, "--json", help="Print JSON.")) -> None:
+    """List the serial ports of this machine (the hand's board is usually /dev/ttyACM0)."""
+    from graspilc.hands.serial import list_ports
+
+    found = list_ports()
+    if as_json:
+        print_json(found)
+    elif not found:
+        console.print("no serial ports found; is the board plugged in?")
+    for info in [] if as_json else found:
+        console.print(f"{info['device']}  {escape(info['description'])}", highlight=False)
+
+
+def hand_check(
+    port: str = typer.Option(..., "--port", help="Serial port or pyserial URL of the board."),
+) -> None:
+    """Handshake with the board and read the five fingertip forces once."""
+    from graspilc.hands.base import FINGERS
+    from graspilc.hands.calibration import default_calibration
+    from graspilc.hands.serial import check_hand
+
+    calibration = run_or_fail(default_calibration)
+    result = run_or_fail(lambda: check_hand(port, calibration=calibration))
+    console.print(
+        f"{result['port']}: protocol {result['protocol']}, firmware {result['firmware']}",
+        highlight=False,
+    )
+    console.print(" ".join(FINGERS) + " (N)", highlight=False)
+    console.print(" ".join(f"{f:.3f}" for f in result["force_n"]), highlight=False)
+    if result["faults"]:
+        console.print(f"faults: {', '.join(result['faults'])}", highlight=False)
+
+
+def hand_calibrate(
+    port: str = typer.Option(..., "--port", help="Serial port or pyserial URL of the board."),
+    weights: str = typer.Option(
+        "0,0.98,1.96,4.9,9.81,14.7",
+        "--weights",
+        help="Forces of the known weights (N; 100 g = 0.98 N), 0 for an unloaded pad.",
+    ),
+    fingers: str = typer.Option(
+        "thumb,index,middle,ring,little", "--fingers", help="Comma-separated fingers."
+    ),
+    samples: int = typer.Option(20, "--samples", min=1, help="Readings averaged per weight."),
+    out: str | None = typer.Option(
+        None, "--out", help="Calibration file (default: graspilc-calibration.json here)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
+) -> None:
+    """Known weights on each fingertip: record raw counts, fit a force curve per finger.
+
+    The curve is F = a G^b in the FSR's conductance G (the datasheet's log-log line;
+    b = 1 is conductance proportional to force). The file it writes is used by the serial
+    backend (`graspilc run --backend serial`, `graspilc hand check`) from then on.
+    """
+    from rich.table import Table
+
+    from graspilc.hands.calibration import DEFAULT_CALIBRATION_PATH, calibrate
+    from graspilc.hands.serial import SerialHand
+
+    forces = floats(weights, "--weights")
+    names = [f.strip() for f in fingers.split(",") if f.strip()]
+
+    def place(finger: str, force_n: float) -> None:
+        what = "nothing" if force_n == 0 else f"{force_n:g} N ({force_n / 9.80665 * 1e3:.0f} g)"
+        err_console.print(f"put {what} on the {finger}'s pad alone, then press Enter", end="")
+        sys.stdin.readline()
+
+    def job() -> Any:
+        with SerialHand(port) as hand:
+            cal = calibrate(hand, place, forces, names, samples, source=port)
+        return cal, cal.save(out or DEFAULT_CALIBRATION_PATH)
+
+    cal, path = run_or_fail(job)
+    if as_json:
+        print_json(cal.as_dict() | {"path": str(path)})
+        return
+    for name, curve in cal.curves.items():
+        table = Table(
+            "weight (N)",
+            "counts (mean ± std)",
+            "calibrated (N)",
+            "residual (N)",
+            "datasheet (N)",
+            title=f"{name}: F = {curve.a_n:.4g} G^{curve.b:.4f} (G in µS)",
+        )
+        for pt in curve.points:
+            table.add_row(
+                f"{pt.force_n:g}",
+                f"{pt.counts_mean:.1f} ± {pt.counts_std:.1f}",
+                f"{pt.fitted_n:.3f}",
+                f"{pt.residual_n:+.3f}",
+                f"{pt.datasheet_n:.3f}",
+            )
+        console.print(table)
+        console.print(
+            f"RMS residual {curve.rms_residual_n:.3f} N (best line F = a G: "
+            f"{curve.linear_rms_n:.3f} N)",
+            highlight=False,
+        )
+    console.print(f"wrote {path}; the serial backend uses it from now on", highlight=False)
+
+
+def emulate(
+    firmware: bool = typer.Option(
+        False,
+        "--firmware",
+        help="Run the real AVR firmware on simavr's ATmega328P (ELF given after it, or built "
+        "with make -C firmware).",
+    ),
+    elf: str | None = typer.Argument(None, help="Firmware ELF for --firmware.", show_default=False),
+    backend: str = typer.Option(
+        "lti", "--backend", help="Backend behind the board: lti, mujoco, bench (weights)."
+    ),
+    object_name: str = typer.Option("spool", "--object", help="Object in the hand."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the backend."),
+    fsr_exponent: float = typer.Option(
+        1.0, "--fsr-exponent", help="FSR conductance ~ force^this (1: the datasheet's)."
+    ),
+    fsr_ohm: float = typer.Option(
+        2000.0, "--fsr-ohm", help="FSR resistance at full scale (ohm; datasheet 2000)."
+    ),
+    weights: str = typer.Option(
+        "0,0.98,1.96,4.9,9.81,14.7", "--weights", help="bench: the weights, as calibrate asks."
+    ),
+    fingers: str = typer.Option(
+        "thumb,index,middle,ring,little", "--fingers", help="bench: fingers, as calibrate asks."
+    ),
+    speed: float = typer.Option(
+        1.0, "--speed", help="--firmware: chip clock against real time (0: as fast as possible)."
+    ),
+    as_json: bool = typer.Option(
+        False, "--json", help="First stdout line: one JSON object with the port."
+    ),
+) -> None:
+    """Emulate the hand's board on a pseudo-terminal until Ctrl+C or SIGTERM.
+
+    Without --firmware the board is graspilc's Python twin of the firmware, stepped in
+    lockstep with the host's commands; with --firmware it is the AVR build itself on an
+    emulated chip, its servo pulses driving the backend and the backend's forces its ADC.
+    --backend bench is the calibration bench: an open hand whose pads carry the weights in
+    the order `graspilc hand calibrate` asks for them; with --fsr-exponent/--fsr-ohm its
+    sensors are off the datasheet's curve, as a real part is.
+    """
+    import signal
+    import time
+
+    if backend not in ("lti", "mujoco", "bench"):
+        fail(f"--backend: expected lti, mujoco or bench, found {backend!r}")
+    if elf is not None and not firmware:
+        fail(f"expected --firmware before the ELF {elf!r}, found it alone; add --firmware")
+    from graspilc.campaign import make_hand
+    from graspilc.config import make_config
+    from graspilc.hands.base import Hand
+    from graspilc.hands.calibration import WeightBench
+    from graspilc.hands.emulator import Emulator
+    from graspilc.hands.fsr import FsrSpec
+    from graspilc.hands.simavr import FirmwareEmulator
+
+    spec = run_or_fail(
+        lambda: FsrSpec(resistance_at_full_scale_ohm=fsr_ohm, conductance_exponent=fsr_exponent)
+    )
+    hand: Hand
+    if backend == "bench":
+        names = [f.strip() for f in fingers.split(",") if f.strip()]
+        hand = WeightBench(floats(weights, "--weights"), names, seed=seed)
+    else:
+        config = run_or_fail(
+            lambda: make_config({"backend": backend, "objects": [object_name], "seed": seed})
+        )
+        hand = run_or_fail(lambda: make_hand(config, object_name))
+
+    def stop(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    running: Callable[[], bool]
+    close: Callable[[], None]
+    if firmware:
+        chip = run_or_fail(lambda: FirmwareEmulator(hand, elf, speed=speed, spec=spec, seed=seed))
+        running, close = (lambda: chip.chip.running), chip.close
+        info: dict[str, Any] = {"port": chip.port, "board": "firmware", "elf": str(chip.chip.elf)}
+    else:
+        twin = Emulator(hand, spec=spec).start()
+        running, close = (lambda: not twin.join(0.0)), twin.stop
+        info = {"port": twin.path, "board": "python"}
+    info |= {"backend": backend, "object": object_name, "seed": seed}
+    if as_json:
+        sys.stdout.write(json.dumps(info) + "\n")
+    else:
+        console.print(f"emulating the hand ({info['board']} board, {backend}, {object_name}) on",
+                      highlight=False)  # fmt: skip
+        sys.stdout.write(info["port"] + "\n")
+    sys.stdout.flush()
+    try:
+        while running():
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        run_or_fail(close)
+    if not as_json:
+        console.print("stopped")

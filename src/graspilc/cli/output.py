@@ -1,0 +1,55 @@
+"""How every command speaks: its consoles, its errors, its JSON.
+
+A graspilc error becomes exit status 2 with its message on stderr, never a traceback;
+JSON for scripts is strict (no NaN or Infinity).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from graspilc.errors import GraspilcError
+
+__all__ = ["console", "err_console", "fail", "print_json", "run_or_fail"]
+
+console = Console()
+
+err_console = Console(stderr=True)
+
+
+def fail(message: str) -> None:
+    """Print an error on stderr and exit with status 2."""
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def _strict(value: Any) -> Any:
+    """NaN and infinities (e.g. the stats of an iteration where every run failed) -> None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    return value
+
+
+def print_json(data: Any) -> None:
+    """Print data as strict JSON on stdout (plain, for scripts; no NaN or Infinity)."""
+    sys.stdout.write(json.dumps(_strict(data), indent=2, allow_nan=False) + "\n")
+
+
+def run_or_fail(fn: Callable[[], Any]) -> Any:
+    """Call fn; turn a graspilc error into exit status 2 with its message."""
+    try:
+        return fn()
+    except GraspilcError as exc:
+        fail(str(exc))

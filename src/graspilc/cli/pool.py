@@ -1,0 +1,80 @@
+"""Where a command's grasps run, and the progress bar over them.
+
+``--workers`` and ``--scheduler`` (a local pool of processes or a Dask cluster), as
+``graspilc run`` and ``graspilc study`` take them, and one bar over every grasp.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from graspilc.cli.output import err_console, fail
+
+__all__ = ["SCHEDULER_HELP", "WORKERS_HELP", "check_pool_options", "grasp_progress", "pool_for"]
+
+WORKERS_HELP = (
+    "Worker processes the grasps run in (default: one per core; 1: this process; "
+    "the serial backend: 1). The store ends the same for any number."
+)
+
+SCHEDULER_HELP = (
+    "Run the grasps on the Dask cluster whose scheduler is at this address "
+    "(tcp://HOST:8786; needs graspilc[cluster] here and on the workers)."
+)
+
+
+def check_pool_options(workers: int | None, scheduler: str | None) -> None:
+    """Refuse --workers below 1, or --workers with --scheduler, before anything opens."""
+    if workers is not None and workers < 1:
+        fail(f"--workers: expected 1 or more worker processes, found {workers}")
+    if workers is not None and scheduler is not None:
+        fail(
+            f"give --workers or --scheduler, not both (found --workers {workers} and "
+            f"--scheduler {scheduler}): a cluster's workers are started with `dask worker`"
+        )
+
+
+def grasp_progress(disable: bool) -> tuple[Any, Callable[[str, int, int, int, int], None]]:
+    """One progress bar over every grasp of a command, and the callback that moves it."""
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TaskID,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    progress = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} grasps"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=err_console,
+        disable=disable,
+    )
+    tasks: list[TaskID] = []
+
+    def tick(obj: str, run_index: int, iteration: int, done: int, total: int) -> None:
+        if not tasks:  # the bar appears with the first grasp, never before a refusal
+            tasks.append(progress.add_task("", total=total))
+        progress.update(
+            tasks[0],
+            completed=done,
+            total=total,
+            description=f"{obj} run {run_index} iteration {iteration}",
+        )
+
+    return progress, tick
+
+
+def pool_for(backend: str, workers: int | None, scheduler: str | None) -> Any:
+    """Where the grasps run: a real hand (serial) is driven from this process by default."""
+    from graspilc.parallel import open_pool
+
+    if backend == "serial" and workers is None and scheduler is None:
+        workers = 1
+    return open_pool(workers, scheduler)
