@@ -26,7 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ from graspilc.errors import StoreError
 from graspilc.records import ARRAY_FIELDS, Grouped
 from graspilc.store import Store
 from graspilc.storequeries import EXPORT_UNITS
+from graspilc.tables import flatten
 
 __all__ = [
     "WHAT",
@@ -73,16 +74,6 @@ SYSTEMS: tuple[str, ...] = ("Q", "C", "L", "T")
 def _coefficients(values: Iterable[float]) -> str:
     """Coefficients as space-separated shortest round-trip floats."""
     return " ".join(repr(float(v)) for v in values)
-
-
-def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, Mapping):
-            out |= _flatten(value, f"{prefix}{key}.")
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def _pairs(store: Store, campaign_id: int, grouped: Grouped) -> list[tuple[str, str]]:
@@ -138,7 +129,7 @@ def design_rows(store: Store, campaign_id: int) -> list[dict[str, Any]]:
             num, den = getattr(d, name)
             row[f"{name}_num_desc_z"] = _coefficients(num)
             row[f"{name}_den_desc_z"] = _coefficients(den)
-        checks = _flatten(d.checks)
+        checks = dict(flatten(d.checks))
         row |= {f"check.{k}": v for k, v in checks.items()}
         rows.append(row)
     return rows

@@ -5,7 +5,8 @@ Agg canvas (:func:`new_figure`, never registered with pyplot) under :data:`STYLE
 lines and bands are drawn by :func:`plot_line`, :func:`plot_band` and
 :func:`plot_spread`, which record exactly the arrays drawn in a :data:`Sidecar`;
 :func:`save_figure` writes ``stem.png``, ``stem.svg`` and that record as ``stem.json``
-(:func:`write_sidecar`, strict JSON), so a figure can be checked and re-plotted from data.
+(:func:`write_sidecar`, strict JSON), so a figure can be checked and re-plotted from data;
+the figures of :mod:`graspilc.studyreport` are saved by it too, without a record.
 """
 
 from __future__ import annotations
@@ -129,12 +130,32 @@ def write_sidecar(path: Path, data: Sidecar) -> None:
     path.write_text(json.dumps(_jsonable(data), indent=1, allow_nan=False), encoding="utf-8")
 
 
-def save_figure(fig: Figure, folder: Path, stem: str, data: Sidecar) -> None:
-    """Write ``stem.png``, ``stem.svg`` and ``stem.json`` and release the figure."""
+def save_figure(
+    fig: Figure, folder: Path, stem: str, data: Sidecar | None, dpi: float | None = None
+) -> None:
+    """Write ``stem.png``, ``stem.svg`` and ``stem.json`` and release the figure.
+
+    Parameters
+    ----------
+    fig : Figure
+        The figure; drawn on an Agg canvas if it has none.
+    folder : Path
+        Existing folder to write into.
+    stem : str
+        File name without suffix.
+    data : Sidecar or None
+        What the figure draws, written as ``stem.json``; None writes no sidecar.
+    dpi : float, optional
+        Resolution of the PNG (dots per inch); default: the style's ``savefig.dpi``.
+    """
+    if not isinstance(fig.canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)
+    resolution: dict[str, Any] = {} if dpi is None else {"dpi": dpi}
     try:
-        fig.savefig(folder / f"{stem}.png", metadata={"Software": None})
+        fig.savefig(folder / f"{stem}.png", metadata={"Software": None}, **resolution)
         fig.savefig(folder / f"{stem}.svg", metadata={"Date": None})
-        write_sidecar(folder / f"{stem}.json", data)
+        if data is not None:
+            write_sidecar(folder / f"{stem}.json", data)
     finally:
         if fig.canvas.manager is not None:  # created through pyplot
             import matplotlib.pyplot as plt

@@ -12,10 +12,10 @@ import html
 from pathlib import Path
 from typing import Any
 
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from graspilc.errors import StoreError
+from graspilc.plotting import save_figure
 from graspilc.store import Store
 from graspilc.tolerance import OUTCOMES, study_result
 
@@ -23,12 +23,6 @@ __all__ = ["LABELS", "SCALE", "spread_figure", "sensitivity_figure", "write_stud
 
 LABELS = {"converged_error_n": "converged error (N)", "reduction": "reduction (%)"}
 SCALE = {"converged_error_n": 1.0, "reduction": 100.0}
-
-
-def _save(fig: Figure, folder: Path, stem: str) -> None:
-    FigureCanvasAgg(fig)
-    fig.savefig(folder / f"{stem}.png", dpi=120, metadata={"Software": None})
-    fig.savefig(folder / f"{stem}.svg", metadata={"Date": None})
 
 
 def _values(out: dict[str, Any], obj: str, what: str) -> list[tuple[dict[str, Any], float]]:
@@ -93,9 +87,9 @@ def write_study_report(store: Store, study_id: int, out_dir: str | Path) -> Path
     folder = Path(out_dir)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        _save(spread_figure(out), folder, "spread")
+        save_figure(spread_figure(out), folder, "spread", None, dpi=120)
         if out["varied"]:
-            _save(sensitivity_figure(out), folder, "sensitivity")
+            save_figure(sensitivity_figure(out), folder, "sensitivity", None, dpi=120)
         page = folder / "index.html"
         page.write_text(_page(out), encoding="utf-8")
     except OSError as exc:

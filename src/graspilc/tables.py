@@ -3,7 +3,8 @@
 The pages of :mod:`graspilc.report` and :mod:`graspilc.compare` share :data:`CSS` and
 build every table with :func:`html_table` (every cell escaped, numbers by
 :func:`format_number`); nested settings (a campaign's configuration, a design's checks)
-are listed under dotted names by :func:`flatten`, their values by :func:`format_setting`.
+are listed under dotted names by :func:`flatten` (also the design checks' columns of
+:mod:`graspilc.export`), their values by :func:`format_setting`.
 """
 
 from __future__ import annotations
