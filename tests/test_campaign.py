@@ -15,7 +15,7 @@ import pytest
 from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
-from graspilc import campaign
+from graspilc import campaign, planning
 from graspilc.cli import app
 from graspilc.config import load_config, make_config
 from graspilc.errors import ConfigError
@@ -399,14 +399,14 @@ def test_the_advice_of_a_failed_design_works_and_the_target_has_the_plants_delay
         np.zeros(4), {"simulation": 90.0}, log, log, 20.0,
     )  # fmt: skip
     paper = make_config({"backend": "lti", "objects": ["spool"]})
-    why = campaign._design("spool", "thumb", nmp, paper)
+    why = planning.design_finger("spool", "thumb", nmp, paper)
     assert isinstance(why, str) and "--law norm-optimal" in why
     optimal = make_config({"backend": "lti", "objects": ["spool"], "law": "norm-optimal"})
-    d = campaign._design("spool", "thumb", nmp, optimal)
+    d = planning.design_finger("spool", "thumb", nmp, optimal)
     assert not isinstance(d, str) and d.internally_stable
-    assert campaign.plant_delay(nmp) == 2
+    assert planning.plant_delay(nmp) == 2
     assert relative_degree(d.T) == 3  # the plant's two samples and the one of --delay
-    law = campaign.make_law(optimal, d.L, d.T)
+    law = planning.make_law(optimal, d.L, d.T)
     assert isinstance(law, ilc.NormOptimalLaw)
     e = np.ones(optimal.samples)
     assert np.linalg.norm(law.update(np.zeros_like(e), e)) > 0

@@ -15,7 +15,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "graspilc"
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("foundation", ("graspilc", "errors", "objects")),
+    ("foundation", ("graspilc", "errors", "objects", "seeds")),
     ("maths", ("lti", "sysid", "youla", "ilc", "convergence", "divergence", "tuning", "paper")),
     ("hands", ("hands", "hands.*")),
     ("loop", ("loop", "calibrate")),
@@ -23,6 +23,10 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
         "studies and campaigns",
         (
             "studies",
+            "progress",
+            "planning",
+            "learning_run",
+            "scheduler",
             "campaign",
             "config",
             "parallel",

@@ -186,6 +186,8 @@ def campaign_floor(
     from graspilc import campaign
     from graspilc.config import make_config
     from graspilc.lti import make_tf, relative_degree
+    from graspilc.planning import reference_n
+    from graspilc.seeds import object_key, trial_seed
 
     info = store.campaign(cid)
     config = make_config(info.config, f"campaign {cid}")
@@ -208,13 +210,13 @@ def campaign_floor(
     controllers = [make_tf(*d.C, d.dt) for d in designs if d is not None]
     delays = [relative_degree(make_tf(*d.T, d.dt)) for d in designs if d is not None]
     make = hand_factory or campaign.make_hand
-    key = campaign.object_key(object_name)
-    seeds = [campaign.trial_seed(config.seed, key, REPLAY_KEY, run, i) for i in range(grasps)]
+    key = object_key(object_name)
+    seeds = [trial_seed(config.seed, key, REPLAY_KEY, run, i) for i in range(grasps)]
     with make(config, object_name) as hand:
         r = np.array(
             [
                 loop.force_reference(
-                    campaign.reference_n(config, object_name, f),
+                    reference_n(config, object_name, f),
                     config.samples,
                     hand.period_s,
                     config.rise_s,

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import campaign, ilc
+from graspilc import ilc, planning
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError
 from graspilc.lti import make_tf
@@ -219,10 +219,10 @@ def last_ok_iteration(p: Pair) -> int | None:
 def campaign_law(config: CampaignConfig, design: DesignRecord) -> tuple[ilc.Law, str]:
     """The campaign's learning law for one design, and a one-line description of it."""
     learning = design.checks.get("learning")
-    law = campaign.make_law(
+    law = planning.make_law(
         config, make_tf(*design.L, design.dt), make_tf(*design.T, design.dt), learning
     )
-    cutoff, decay = campaign.law_settings(config, learning)
+    cutoff, decay = planning.law_settings(config, learning)
     described = {
         "paper": f"paper's law D (uf + γ_j L e), γ = {config.gain:g}"
         + ("" if decay is None else f" decaying from update {decay} (γ/2, γ/3, ...)")

@@ -40,6 +40,7 @@ from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import ConfigError
 from graspilc.hands.parameters import PARAMETER_NAMES, HandParameters
 from graspilc.parallel import Pool
+from graspilc.progress import Job, Progress
 from graspilc.store import Store
 
 __all__ = [
@@ -297,7 +298,7 @@ def run_study(
     spec: StudySpec,
     store: Store,
     samples: int | None = None,
-    progress: campaign.Progress | None = None,
+    progress: Progress | None = None,
     pool: Pool | None = None,
 ) -> int:
     """Create and run a study: one stored campaign per sample; returns the study's id.
@@ -311,7 +312,7 @@ def run_study(
     for i, (point, cfg) in enumerate(prepared):
         cid = store.create_campaign(cfg.model_dump(), seed=cfg.seed, status="interrupted")
         store.add_study_sample(sid, i, cid, point)
-        jobs.append(campaign.Job(cid, cfg, f"sample {i + 1}/{len(prepared)}: "))
+        jobs.append(Job(cid, cfg, f"sample {i + 1}/{len(prepared)}: "))
     failed = campaign.execute_jobs(store, jobs, progress, pool=pool, keep_going=True)
     for i, job in enumerate(jobs):
         if job.cid in failed:

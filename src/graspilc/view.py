@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import campaign, loop
+from graspilc import campaign, loop, seeds
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import ConfigError, DataError, HandError
 from graspilc.hands.base import FINGERS, Hand, Reading
@@ -269,7 +269,7 @@ def film_grasp(
             np.array([it.reference for it in its]),
             np.array([it.feedforward for it in its]),
             config.contact_threshold_n,
-            seed=campaign.trial_seed(config.seed, campaign.object_key(obj), run, iteration),
+            seed=seeds.trial_seed(config.seed, seeds.object_key(obj), run, iteration),
             approach_speed_deg_per_s=config.approach_speed_deg_per_s,
             pregrasp_deg=None if np.any(np.isnan(postures)) else postures,
         )

@@ -80,6 +80,7 @@ def run(
 
     from graspilc import campaign
     from graspilc.config import load_config, make_config
+    from graspilc.planning import WARN_FIT_PERCENT
     from graspilc.store import DEFAULT_STORE_PATH, Store
 
     given = {
@@ -190,10 +191,10 @@ def run(
             )
         for finger, entry in obj["fingers"].items():
             fit = entry.get("fit_percent")
-            if fit is not None and fit < campaign.WARN_FIT_PERCENT:
+            if fit is not None and fit < WARN_FIT_PERCENT:
                 err_console.print(
                     f"[yellow]warning:[/] {name}, {finger}: the identified model explains "
-                    f"its grasp only {fit:.0f} % (< {campaign.WARN_FIT_PERCENT:.0f} %); the "
+                    f"its grasp only {fit:.0f} % (< {WARN_FIT_PERCENT:.0f} %); the "
                     "design may be far from the finger: check the identification grasp "
                     f"(`graspilc report {out['campaign']}`)",
                     highlight=False,

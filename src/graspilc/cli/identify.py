@@ -144,7 +144,7 @@ def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: b
 
 def identify_warnings(out: dict[str, Any]) -> None:
     """Warn on stderr about an assumed period and a model that explains its data poorly."""
-    from graspilc.campaign import WARN_FIT_PERCENT
+    from graspilc.planning import WARN_FIT_PERCENT
 
     if out.get("dt_assumed"):
         err_console.print(

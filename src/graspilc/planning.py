@@ -1,0 +1,363 @@
+"""The identification and design step of a campaign, one object at a time.
+
+For each object, one open-loop grasp identifies every controlled finger (an ARX model
+by RLS, its input delay identified too, :func:`identify`); each model gets its Youla
+design Q, C, L (:func:`design_finger`), the paper's law its D and gain schedule from
+the model (:func:`learning_design`), and the configuration's law is built
+(:func:`make_law`). A finger whose grasp gives no usable model, a poor fit or no
+design is refused for that object, with the reason. :func:`plan_object` does all of
+it, or rebuilds it from what the campaign already stored, so a resume learns with the
+same laws; the result is an :class:`ObjectPlan`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import control
+import numpy as np
+import numpy.typing as npt
+
+from graspilc import ilc, loop, sysid, tuning, youla
+from graspilc.config import CampaignConfig
+from graspilc.errors import DesignError, HandError, IdentificationError
+from graspilc.hands.base import FINGERS, Hand
+from graspilc.lti import make_tf, parts, relative_degree
+from graspilc.progress import Job, Sink
+from graspilc.records import DesignRecord, ModelRecord
+from graspilc.seeds import object_key, trial_seed
+from graspilc.store import Store
+
+__all__ = [
+    "IDENT_SAMPLES",
+    "MIN_FIT_PERCENT",
+    "WARN_FIT_PERCENT",
+    "MAX_FAILED_IN_A_ROW",
+    "IDENTIFICATION_KEY",
+    "REFUSED",
+    "reference_n",
+    "identify",
+    "law_settings",
+    "make_law",
+    "learning_design",
+    "FingerPlan",
+    "plant_delay",
+    "design_finger",
+    "ObjectPlan",
+    "plan_object",
+    "StoredInputs",
+    "stored_inputs",
+    "nothing_learns",
+]
+
+Array = npt.NDArray[np.float64]
+
+
+IDENT_SAMPLES = 150
+"""Samples of the identification staircase: enough for a weak finger to reach its force
+cap (about 10 degrees past contact), while a strong one holds at its cap."""
+MIN_FIT_PERCENT = 20.0
+"""An identified model whose simulation fit is below this is refused, not designed for."""
+WARN_FIT_PERCENT = 50.0
+"""A model whose simulation fit is below this is designed for, with a warning."""
+MAX_FAILED_IN_A_ROW = 3
+"""A learning run stops after this many consecutive failed grasps."""
+IDENTIFICATION_KEY = 1 << 20
+"""Seed key of an object's identification grasp (never a run index: runs <= 1000)."""
+REFUSED = "refused: "
+"""Start of the stop reason stored for every run of a finger refused for an object."""
+
+
+def reference_n(config: CampaignConfig, object_name: str, finger: str) -> float:
+    """The configured reference, or the object's own default for this finger (N)."""
+    from graspilc.objects import object_spec
+
+    if config.reference_n is not None:
+        return config.reference_n
+    return object_spec(object_name).reference_n(finger)
+
+
+def identify(
+    hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
+) -> list[ModelRecord | str]:
+    """One identification grasp; an ARX(2, 2, nk) model per finger by RLS, with its log.
+
+    The staircase stops rising at 1.2 times the reference, so the model is fitted
+    around the force the grasps will hold. The input delay nk is identified, not assumed
+    (:func:`graspilc.sysid.fit_arx_delay`, 1 to 3 samples by simulation fit): a simulated
+    hand stepped directly has one sample, a real board two (it reads its FSRs before a
+    tick's command acts). The fit of every delay tried is kept as ``simulation_nk<d>``.
+    A finger whose log identifies no model (its servo never moved, its force never
+    changed) gets the reason instead of a model.
+    """
+    for attempt in range(MAX_FAILED_IN_A_ROW):
+        try:  # a damaged identification grasp is repeated, like a damaged learning grasp
+            u, y, contact = loop.identification_grasp(
+                hand,
+                fingers,
+                trial_seed(seed, attempt),
+                n_samples=IDENT_SAMPLES,
+                threshold_n=config.contact_threshold_n,
+                max_force_n=np.minimum(1.2 * reference_n, 0.9 * hand.limits.force_limit_n),
+            )
+            break
+        except HandError:
+            if attempt == MAX_FAILED_IN_A_ROW - 1:
+                raise
+    records: list[ModelRecord | str] = []
+    for i in range(len(fingers)):
+        try:
+            m, by_delay = sysid.fit_arx_delay(u[i], y[i], 2, 2, dt=hand.period_s, method="rls")
+        except IdentificationError as exc:
+            records.append(
+                f"its identification grasp gives no model ({exc}); leave the finger out "
+                "of --fingers, or give it a --reference-n its staircase can rise to"
+            )
+            continue
+        fit = {mode: m.fit_percent(u[i], y[i], mode) for mode in ("simulation", "one_step")}
+        fit |= {f"simulation_nk{nk}": f for nk, f in by_delay.items()}
+        records.append(ModelRecord(m.num, m.den, m.dt, m.theta, fit, u[i], y[i], contact[i]))
+    return records
+
+
+def law_settings(
+    config: CampaignConfig, learning: Mapping[str, Any] | None
+) -> tuple[float | None, int | None]:
+    """D's cutoff (Hz, None: no D) and the first decaying update (None: constant γ) of the
+    paper's law: the configuration's, or the stored learning design's where it says auto."""
+    choice = (learning or {}).get("choice", {})
+    cutoff = config.cutoff_hz if config.cutoff_hz != "auto" else choice.get("cutoff_hz")
+    decay = config.decay_from if config.decay_from != "auto" else choice.get("decay_from")
+    return cutoff, decay
+
+
+def make_law(
+    config: CampaignConfig,
+    L: control.TransferFunction,
+    T: control.TransferFunction,
+    learning: Mapping[str, Any] | None = None,
+) -> ilc.Law:
+    """The learning law the configuration names, for one finger's L and T.
+
+    ``learning`` is the finger's stored learning design (:func:`learning_design`); its
+    choice fills the settings the configuration leaves to the design ("auto"). Without
+    it an "auto" setting means no D and a constant gain (used to check a configuration
+    before anything is identified).
+    """
+    cutoff, decay = law_settings(config, learning)
+    D = None if cutoff is None else ilc.lowpass(float(cutoff), config.filter_order, float(L.dt))
+    if config.law == "paper":
+        return ilc.LearningLaw(L, D, config.gain, decay_from=decay)
+    return ilc.make_law(
+        config.law,
+        L,
+        T,
+        config.samples,
+        gain=config.ptype_gain if config.law == "p-type" else config.gain,
+        D=D,
+        input_weight=config.input_weight,
+        step_weight=config.step_weight,
+    )
+
+
+def learning_design(
+    config: CampaignConfig, model: ModelRecord, d: youla.Design, reference: Array
+) -> dict[str, Any] | None:
+    """The design step of the paper's law: D and the gain schedule from the model.
+
+    Uses the identified model, its parameter covariance and residual noise from the
+    identification log (:func:`graspilc.tuning.fit_uncertainty`), judged over the
+    iterations 3-6 (:data:`graspilc.tuning.DESIGN_ITERATIONS`); settings the
+    configuration gives are kept and only predicted. None for the other laws.
+    """
+    if config.law != "paper":
+        return None
+
+    # the campaign's ARX(2, 2, nk): nk is the plant's relative degree
+    unc, sigma = tuning.fit_uncertainty(
+        model.u, model.y, model.theta, 2, relative_degree(d.P), d.dt, d.T
+    )
+    ld = tuning.design_learning(
+        d.P,
+        d.C,
+        d.L,
+        reference,
+        noise_std_n=sigma,
+        uncertainty=unc,
+        iterations=tuning.DESIGN_ITERATIONS,  # not the plan's K: learning on another
+        gain=config.gain,  # day (resume --iterations) must use the law it started with
+        order=config.filter_order,
+        cutoff_hz=config.cutoff_hz,
+        decay_from=config.decay_from,
+    )
+    return ld.as_dict()
+
+
+@dataclass
+class FingerPlan:
+    """What one finger needs during its learning runs."""
+
+    name: str
+    index: int
+    design: youla.Design
+    law: ilc.Law
+    pregrasp_deg: float
+    """Where the finger waits before closing slowly (degrees); NaN: from open."""
+
+
+def plant_delay(m: ModelRecord) -> int:
+    """Samples of delay of an identified model (its relative degree: the ARX nk)."""
+    return relative_degree(make_tf(m.num, m.den, m.dt))
+
+
+def design_finger(
+    obj: str, finger: str, m: ModelRecord, config: CampaignConfig
+) -> youla.Design | str:
+    """The design for an identified model, or why it cannot be learned on.
+
+    The target closed loop has the plant's own delay plus ``config.delay - 1``: with the
+    default ``delay = 1`` that is the paper's target (one sample more than the ZOH's) for
+    a one-sample plant, and one more sample for a plant identified with two.
+    """
+    model = (
+        f"the identified model P = {np.round(m.num, 4).tolist()} / {np.round(m.den, 4).tolist()}"
+    )
+    fit = m.fit["simulation"]
+    if not fit >= MIN_FIT_PERCENT:
+        return (
+            f"{obj}, {finger}: {model} explains the identification grasp poorly "
+            f"(simulation fit {fit:.0f} % < {MIN_FIT_PERCENT:.0f} %): the force did not "
+            "follow the servo (a finger at its torque limit, slipping or rolling on the "
+            "object); leave the finger out of --fingers or lower its --reference-n"
+        )
+    T = youla.target_from_poles(config.poles, m.dt, config.delay + plant_delay(m) - 1)
+    try:  # only the paper's law needs L = 1/T: the others are not blocked by its inverse
+        return youla.design(make_tf(m.num, m.den, m.dt), T, invert=config.law == "paper")
+    except DesignError as exc:
+        return f"{obj}, {finger}: {model} (simulation fit {fit:.0f} %) gives no design: {exc}"
+
+
+@dataclass(frozen=True)
+class ObjectPlan:
+    """What the learning runs of one object need: each finger's plan and reference."""
+
+    name: str
+    key: int
+    """Seed key of the object (:func:`object_key`)."""
+    plans: list[FingerPlan]
+    """The fingers that learn on this object (none: every finger was refused)."""
+    reference: Array  # (fingers, N)
+    refused: dict[str, str]
+    """By finger, why it cannot learn on this object."""
+
+
+def plan_object(
+    hand: Hand,
+    config: CampaignConfig,
+    obj: str,
+    stored: Mapping[str, ModelRecord | None],
+    designed: Mapping[str, bool],
+    reasons: Mapping[str, str],
+    sink: Sink,
+) -> ObjectPlan:
+    """Identify and design each finger, or reuse what this campaign already stored.
+
+    ``stored`` has each configured finger's stored model (None if not identified yet),
+    ``designed`` whether its design is stored, ``reasons`` its runs' stored stop reason;
+    what is new goes to ``sink``. Fingers that cannot learn on the object (no model, a
+    poor fit, no design) are refused: the refusals go with the models, in one
+    transaction, as the stop reason of each of the finger's runs, and a resume refuses
+    the same fingers.
+    """
+    fresh = all(m is None for m in stored.values())
+    refused: dict[str, str] = {}
+    if fresh:
+        seed = trial_seed(config.seed, object_key(obj), IDENTIFICATION_KEY)
+        refs = np.array([reference_n(config, obj, f) for f in config.fingers])
+        found = identify(hand, [FINGERS.index(f) for f in config.fingers], config, seed, refs)
+        models: dict[str, ModelRecord] = {}
+        for f, m in zip(config.fingers, found, strict=True):
+            if isinstance(m, str):
+                refused[f] = f"{obj}, {f}: {m}"
+            else:
+                models[f] = m
+    else:
+        models = {f: m for f, m in stored.items() if m is not None}
+        for f in config.fingers:
+            if f not in models:
+                refused[f] = reasons.get(f, "").removeprefix(REFUSED)
+    designs = {}
+    for f, m in models.items():
+        d = design_finger(obj, f, m, config)
+        if isinstance(d, str):
+            refused[f] = d
+        else:
+            designs[f] = d
+    if fresh:
+        why = {f: REFUSED + refused[f] for f in config.fingers if f in refused}
+        sink.save_models(obj, models, why, config.runs)
+    plans = []
+    for f, d in designs.items():
+        # deterministic from the stored model, so a resume designs the same law again
+        r_f = loop.force_reference(
+            reference_n(config, obj, f),
+            config.samples,
+            hand.period_s,
+            config.rise_s,
+            config.contact_threshold_n,
+        )
+        learning = learning_design(config, models[f], d, r_f)
+        if not designed[f]:
+            checks = d.as_dict()["checks"] | ({} if learning is None else {"learning": learning})
+            sink.save_design(
+                obj,
+                f,
+                DesignRecord(
+                    parts(d.Q)[:2],
+                    parts(d.C)[:2],
+                    parts(d.L)[:2],
+                    parts(d.T)[:2],
+                    d.dt,
+                    checks,
+                ),
+            )
+        contact = models[f].contact_deg
+        pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
+        law = make_law(config, d.L, d.T, learning)
+        plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp))
+    r = np.array(
+        [
+            loop.force_reference(
+                reference_n(config, obj, p.name),
+                config.samples,
+                hand.period_s,
+                config.rise_s,
+                config.contact_threshold_n,
+            )
+            for p in plans
+        ]
+    )
+    return ObjectPlan(obj, object_key(obj), plans, r, refused)
+
+
+StoredInputs = tuple[dict[str, ModelRecord | None], dict[str, bool], dict[str, str]]
+
+
+def stored_inputs(store: Store, job: Job, obj: str) -> StoredInputs:
+    """What :func:`plan_object` reads from the store: models, designs, runs' stop reasons."""
+    fingers = job.config.fingers
+    return (
+        {f: store.model(job.cid, obj, f) for f in fingers},
+        {f: store.design(job.cid, obj, f) is not None for f in fingers},
+        {r.finger: r.stop_reason or "" for r in store.runs(job.cid) if r.object == obj},
+    )
+
+
+def nothing_learns(plans: Sequence[ObjectPlan]) -> DesignError | None:
+    """The error of a campaign where every finger was refused on every object, or None."""
+    if any(p.plans for p in plans):
+        return None
+    reasons = [why for p in plans for why in p.refused.values()]
+    return DesignError("no finger could learn on any object:\n  " + "\n  ".join(reasons))
