@@ -23,9 +23,11 @@ and its caption:
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from graspilc import convergence, youla
@@ -99,6 +101,26 @@ def frequencies_hz(dt: float) -> Array:
     return np.logspace(-2, np.log10(0.5 / dt), 600)
 
 
+def _frequency_axes(
+    ax_m: Axes,
+    ax_p: Axes,
+    title: str,
+    legend_loc: Literal["best", "lower left"],
+    f_low_hz: float,
+    f_high_hz: float,
+) -> None:
+    """Log frequency axes from ``f_low_hz`` to ``f_high_hz``: magnitude (dB) with the title
+    and legend above, phase (deg) below."""
+    for ax in (ax_m, ax_p):
+        ax.set_xscale("log")
+    ax_m.set_ylabel("magnitude (dB)")
+    ax_m.set_title(title)
+    ax_m.legend(loc=legend_loc)
+    ax_p.set_ylabel("phase (deg)")
+    ax_p.set_xlabel("frequency (Hz)")
+    ax_p.set_xlim(f_low_hz, f_high_hz)
+
+
 def bode_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, str]:
     """Magnitude (dB) and phase (deg) of P and C up to the Nyquist frequency (Hz)."""
     dt = (p.model or p.design).dt  # type: ignore[union-attr]
@@ -130,14 +152,8 @@ def bode_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, str]:
             color=color,
             label=label,
         )
-    for ax in (ax_m, ax_p):
-        ax.set_xscale("log")
-    ax_m.set_ylabel("magnitude (dB)")
-    ax_m.set_title(f"{p.label}: Bode plot (Nyquist frequency {nyquist_hz:.2f} Hz)")
-    ax_m.legend(loc="best")
-    ax_p.set_ylabel("phase (deg)")
-    ax_p.set_xlabel("frequency (Hz)")
-    ax_p.set_xlim(f_hz[0], nyquist_hz)
+    title = f"{p.label}: Bode plot (Nyquist frequency {nyquist_hz:.2f} Hz)"
+    _frequency_axes(ax_m, ax_p, title, "best", f_hz[0], nyquist_hz)
     shown = " and ".join(name for name, _, _ in systems)
     return fig, f"Frequency response of {shown} up to the Nyquist frequency {nyquist_hz:.2f} Hz."
 
@@ -195,14 +211,8 @@ def loop_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, str]:
     else:
         notes.append("gain margin infinite (the phase of P·C never crosses -180°)")
     data["margins"] = marks
-    for ax in (ax_m, ax_p):
-        ax.set_xscale("log")
-    ax_m.set_ylabel("magnitude (dB)")
-    ax_m.set_title(f"{p.label}: loop shapes of the design")
-    ax_m.legend(loc="lower left")
-    ax_p.set_ylabel("phase (deg)")
-    ax_p.set_xlabel("frequency (Hz)")
-    ax_p.set_xlim(f_hz[0], f_hz[-1])
+    title = f"{p.label}: loop shapes of the design"
+    _frequency_axes(ax_m, ax_p, title, "lower left", f_hz[0], f_hz[-1])
     return fig, (
         "Sensitivity S, complementary sensitivity T and loop gain P·C of the identified "
         "plant with the designed C; " + "; ".join(notes) + "."

@@ -100,8 +100,6 @@ def error_time_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, s
 def force_time_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, str]:
     """Force against reference (N) over time for iterations 0, 1, 2 and the last."""
     last = last_ok_iteration(p)
-    if last is None:
-        raise DataError(f"{p.label}: expected an ok iteration, found none")
     wanted = sorted({*(j for j in TIME_ITERATIONS if j <= last), last})
     shown = [j for j in wanted if ok_iterations(p, j)]
     width, _ = STYLE["figure.figsize"]
@@ -152,8 +150,6 @@ def force_time_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, s
 def feedforward_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, str]:
     """The learned feedforward u^f (N) over time, one line per iteration."""
     last = last_ok_iteration(p)
-    if last is None:
-        raise DataError(f"{p.label}: expected an ok iteration, found none")
     fig, (ax,) = new_figure()
     cmap = matplotlib.colormaps["viridis"]
     shown = [j for j in range(last + 1) if ok_iterations(p, j)]

@@ -210,10 +210,18 @@ def stack_runs(p: Pair, report: Report, j: int, field_name: str, what: str) -> t
     return its[0].time_s[:n], np.array([getattr(it, field_name)[:n] for it in its])
 
 
-def last_ok_iteration(p: Pair) -> int | None:
-    """The last iteration with an ``ok`` run, or None."""
+def last_ok_iteration(p: Pair) -> int:
+    """The last iteration with an ``ok`` run.
+
+    Raises
+    ------
+    DataError
+        If no iteration has an ``ok`` run.
+    """
     done = [j for j in {j for runs in p.runs.values() for j in runs} if ok_iterations(p, j)]
-    return max(done) if done else None
+    if not done:
+        raise DataError(f"{p.label}: expected an ok iteration, found none")
+    return max(done)
 
 
 def campaign_law(config: CampaignConfig, design: DesignRecord) -> tuple[ilc.Law, str]:
