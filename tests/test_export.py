@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import errno
 import json
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 import pytest
@@ -143,3 +145,144 @@ def test_cli_export_of_models_and_mat(
         assert (tmp_path / name).stat().st_size > 0
     result = runner.invoke(app, ["runs", "export", str(cid), "--store", str(path), "--what", "x"])
     assert result.exit_code == 2 and "expected one of iterations" in result.stderr
+
+
+# --- every export is written whole or not at all ----------------------------------------
+
+KINDS = (  # (format, what, file name): every path export() can take
+    ("csv", "iterations", "it.csv"),
+    ("parquet", "iterations", "it.parquet"),
+    ("csv", "models", "m.csv"),
+    ("csv", "designs", "d.csv"),
+    ("mat", "iterations", "all.mat"),
+)
+FULL = OSError(errno.ENOSPC, "No space left on device")
+
+
+class FillingFile:
+    """A text file on a disk that fills up after ``room`` characters."""
+
+    def __init__(self, file: IO[str], room: int, seen: list[dict[str, int]]) -> None:
+        self.file, self.room, self.seen = file, room, seen
+
+    def write(self, text: str) -> int:
+        if len(text) > self.room:
+            self.file.write(text[: self.room])
+            self.file.flush()
+            folder = Path(self.file.name).parent
+            self.seen.append({p.name: p.stat().st_size for p in folder.iterdir()})
+            raise FULL
+        self.room -= len(text)
+        return self.file.write(text)
+
+    def __enter__(self) -> FillingFile:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.file.close()
+
+
+def fill_disk_midway(monkeypatch: pytest.MonkeyPatch, format: str) -> list[dict[str, int]]:
+    """Make the next export's writer fail with a full disk after writing part of its file.
+
+    Returns the folder's file sizes seen when it failed (a part must be on disk by then).
+    """
+    seen: list[dict[str, int]] = []
+
+    def truncated(where: str | Path) -> None:  # the real file, cut in half
+        where = Path(where)
+        with where.open("r+b") as file:
+            file.truncate(where.stat().st_size // 2)
+        seen.append({p.name: p.stat().st_size for p in where.parent.iterdir()})
+        raise FULL
+
+    if format == "csv":
+        real_open = Path.open
+
+        def filling_open(self: Path, mode: str = "r", *args: Any, **kwargs: Any) -> Any:
+            file = real_open(self, mode, *args, **kwargs)
+            return FillingFile(file, 200, seen) if mode == "w" else file
+
+        monkeypatch.setattr(Path, "open", filling_open)
+    elif format == "parquet":
+        import pyarrow.parquet as pq
+
+        real_table = pq.write_table
+
+        def write_table(table: Any, where: str | Path, **kwargs: Any) -> None:
+            real_table(table, where, **kwargs)
+            truncated(where)
+
+        monkeypatch.setattr(pq, "write_table", write_table)
+    else:
+        real_savemat = scipy.io.savemat
+
+        def savemat(where: str | Path, data: Any, **kwargs: Any) -> None:
+            real_savemat(where, data, **kwargs)
+            truncated(where)
+
+        monkeypatch.setattr(scipy.io, "savemat", savemat)
+    return seen
+
+
+@pytest.mark.parametrize(("format", "what", "name"), KINDS)
+def test_an_export_that_fails_midway_leaves_no_file_and_the_old_one_untouched(
+    stored: tuple[Path, int],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    format: str,
+    what: str,
+    name: str,
+) -> None:
+    path, cid = stored
+    fresh, old = tmp_path / "fresh" / name, tmp_path / "old" / name
+    fresh.parent.mkdir()
+    old.parent.mkdir()
+    with Store(path) as store:
+        before = export(store, cid, old, format, what).read_bytes()
+        seen = fill_disk_midway(monkeypatch, format)
+        for target in (fresh, old):
+            with pytest.raises(StoreError, match=f"cannot write export {target}: No space left"):
+                export(store, cid, target, format, what)
+    assert len(seen) == 2 and all(sum(sizes.values()) > 0 for sizes in seen)  # a part was written
+    assert not fresh.exists()
+    assert [p.name for p in fresh.parent.iterdir()] == []  # no temporary file behind
+    assert [p.name for p in old.parent.iterdir()] == [name]
+    assert old.read_bytes() == before
+
+
+@pytest.mark.parametrize(("format", "what", "name"), KINDS)
+def test_every_export_makes_missing_folders_and_refuses_a_path_that_cannot_hold_a_file(
+    stored: tuple[Path, int], tmp_path: Path, format: str, what: str, name: str
+) -> None:
+    path, cid = stored
+    out = tmp_path / "new" / "folder" / name
+    blocker = tmp_path / "a-file"
+    blocker.write_text("keep")
+    with Store(path) as store:
+        assert export(store, cid, out, format, what) == out
+        assert out.stat().st_size > 0
+        with pytest.raises(
+            StoreError,
+            match=f"expected {blocker} to be a folder .*, found a file; choose another path",
+        ):
+            export(store, cid, blocker / "sub" / name, format, what)
+        with pytest.raises(
+            StoreError, match=f"export {out.parent}: expected a file name, found a folder; give"
+        ):
+            export(store, cid, out.parent, format, what)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(["a-file", "new", "folder", name])
+    assert blocker.read_text() == "keep"
+
+
+def test_cli_refuses_an_export_below_a_file_with_exit_2(
+    stored: tuple[Path, int], tmp_path: Path
+) -> None:
+    path, cid = stored
+    (tmp_path / "a-file").write_text("keep")
+    out = tmp_path / "a-file" / "m.csv"
+    args = ["runs", "export", str(cid), "--store", str(path), "--what", "models", "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert "found a file; choose another path" in " ".join(result.stderr.split())

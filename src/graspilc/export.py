@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from graspilc.atomicfile import written_atomically
 from graspilc.errors import StoreError
 from graspilc.records import ARRAY_FIELDS, Grouped
 from graspilc.store import Store
@@ -213,7 +214,9 @@ def export(
     campaign_id : int
         Campaign to export.
     path : str or Path
-        Output file (overwritten).
+        Output file, written whole or not at all (:func:`graspilc.atomicfile.written_atomically`):
+        missing folders are created, an existing file is replaced only once the export is
+        complete.
     format : {"csv", "parquet", "mat"}
         ``parquet`` needs pyarrow and holds iterations only; ``mat`` holds everything.
     what : {"iterations", "models", "designs"}
@@ -227,7 +230,8 @@ def export(
     Raises
     ------
     StoreError
-        Unknown format or contents, or the file cannot be written.
+        Unknown format or contents, a path that cannot hold a file, or the file cannot be
+        written (nothing is then left at ``path`` nor beside it).
     """
     if format not in FORMATS:
         raise StoreError(f"export format: expected one of {', '.join(FORMATS)}, found {format!r}")
@@ -241,15 +245,18 @@ def export(
             f"a parquet export holds iterations only, found {what!r}; export {what} with "
             "--format csv or everything with --format mat"
         )
-    try:
-        if format == "mat":
-            from scipy.io import savemat
+    # Everything is read before the file is opened: a refused read writes nothing.
+    if format == "mat":
+        from scipy.io import savemat
 
-            savemat(path, mat_data(store, campaign_id), long_field_names=True, oned_as="row")
-        elif what == "models":
-            _write_csv(path, model_rows(store, campaign_id), MODEL_COLUMNS)
-        else:
-            _write_csv(path, design_rows(store, campaign_id), ("campaign", "object", "finger"))
-    except OSError as exc:
-        raise StoreError(f"cannot write export {path}: {exc}; check the folder") from exc
+        data = mat_data(store, campaign_id)
+        with written_atomically(path) as partial:
+            savemat(partial, data, long_field_names=True, oned_as="row")
+        return path
+    if what == "models":
+        rows, columns = model_rows(store, campaign_id), MODEL_COLUMNS
+    else:
+        rows, columns = design_rows(store, campaign_id), ("campaign", "object", "finger")
+    with written_atomically(path) as partial:
+        _write_csv(partial, rows, columns)
     return path

@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import sqlite3
 from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from graspilc.atomicfile import written_atomically
 from graspilc.errors import StoreError
 from graspilc.records import (
     ARRAY_FIELDS,
@@ -426,16 +425,11 @@ class StoreQueries:
         if format not in ("csv", "parquet"):
             raise StoreError(f"export format: expected 'csv' or 'parquet', found {format!r}")
         self._require_campaign(campaign_id)
-        try:
-            with written_atomically(path) as partial:
-                if format == "csv":
-                    self._export_csv(campaign_id, partial)
-                else:
-                    self._export_parquet(campaign_id, partial)
-        except OSError as exc:
-            if isinstance(exc, StoreError):
-                raise
-            raise StoreError(f"cannot write export {path}: {exc}; check the folder") from exc
+        with written_atomically(path) as partial:
+            if format == "csv":
+                self._export_csv(campaign_id, partial)
+            else:
+                self._export_parquet(campaign_id, partial)
         return path
 
     def _export_rows(self, campaign_id: int) -> Iterator[list[Any]]:
@@ -475,19 +469,3 @@ def _planned(config: Mapping[str, Any]) -> int:
         return len(config["objects"]) * int(config["runs"]) * (int(config["iterations"]) + 1)
     except (KeyError, TypeError, ValueError):
         return 0
-
-
-@contextmanager
-def written_atomically(path: Path) -> Iterator[Path]:
-    """A temporary file beside ``path`` that replaces it only if the block succeeds.
-
-    A failed export (a full disk, a damaged array) then leaves neither a partial file
-    nor a changed old one. Missing folders of ``path`` are created.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.stem}.partial{path.suffix}")  # savemat keeps .mat
-    try:
-        yield partial
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
