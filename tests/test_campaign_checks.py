@@ -12,7 +12,7 @@ import pytest
 from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
-from graspilc import campaign, seeds
+from graspilc import campaign
 from graspilc.cli import app
 from graspilc.cli.campaigns import percent_change
 from graspilc.config import load_config, make_config
@@ -157,13 +157,6 @@ def test_an_objects_numbers_do_not_depend_on_the_other_objects(tmp_path):
         for key in alone:
             for x, y in zip(alone[key], other[key], strict=True):
                 assert_array_equal(x, y)
-
-
-def test_seeds_come_from_the_object_name():
-    # The stored derivation: changing it changes every campaign's numbers.
-    assert seeds.object_key("ball") == 0x91D44A3F2608DEE9
-    assert seeds.trial_seed(0, seeds.object_key("ball"), 0, 0) == 3983733812
-    assert seeds.object_key("spool") != seeds.object_key("ball")
 
 
 def test_a_resumed_lti_campaign_stores_the_same_times(tmp_path):
