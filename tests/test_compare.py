@@ -9,9 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from graspilc.cli import app
-from graspilc.compare import compare, parse_ref, write_comparison
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError, StoreError
+from graspilc.report.compare import compare, parse_ref, write_comparison
 from graspilc.store import Store
 from test_report import N, read_page, write_campaign
 

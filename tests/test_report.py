@@ -427,7 +427,7 @@ def test_a_disagreeing_prediction_is_said_on_the_figure_and_the_page(tmp_path: P
 
 def test_sidecar_is_what_the_figure_draws(full: tuple[Store, int, Path]) -> None:
     from graspilc.report import FIGURE_MAKERS
-    from graspilc.reportdata import collect
+    from graspilc.report.data import collect
 
     store, cid, _ = full
     collected = collect(store, cid)
@@ -441,3 +441,23 @@ def test_sidecar_is_what_the_figure_draws(full: tuple[Store, int, Path]) -> None
             assert any(np.array_equal(x, s["x"]) and np.array_equal(y, s["y"]) for x, y in drawn), (
                 kind
             )
+
+
+def test_the_report_package_loads_its_figures_on_first_use() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, graspilc.report, graspilc.export\n"
+        "assert 'matplotlib' not in sys.modules, 'matplotlib loaded by the package'\n"
+        "from graspilc.report.page import write_report\n"
+        "assert graspilc.report.write_report is write_report\n"
+        "try:\n"
+        "    graspilc.report.no_such_name\n"
+        "except AttributeError as e:\n"
+        "    print(e)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "'graspilc.report' has no attribute 'no_such_name'" in result.stdout
+    assert "write_report" in result.stdout

@@ -35,9 +35,9 @@ import numpy as np
 from graspilc.atomicfile import written_atomically
 from graspilc.errors import StoreError
 from graspilc.records import ARRAY_FIELDS, Grouped
+from graspilc.report.tables import flatten
 from graspilc.store import Store
 from graspilc.storequeries import EXPORT_UNITS
-from graspilc.tables import flatten
 
 __all__ = [
     "WHAT",

@@ -136,10 +136,10 @@ def report(
     ),
 ) -> None:
     """Write a campaign's figures (PNG, SVG) and a self-contained HTML page into a folder."""
-    from graspilc.report import write_report
+    from graspilc.report.page import write_report
 
     if study:
-        from graspilc.studyreport import write_study_report
+        from graspilc.report.study import write_study_report
 
         with open_store(store) as db:
             page = run_or_fail(
@@ -169,7 +169,7 @@ def compare_campaigns(
     """Compare campaigns on shared axes: error norm per iteration, converged error, settings."""
     from functools import partial
 
-    from graspilc.compare import compare, parse_ref, write_comparison
+    from graspilc.report.compare import compare, parse_ref, write_comparison
 
     stores = store or []
     plain = [c for c in campaigns if ":" not in c]

@@ -30,11 +30,11 @@ object and finger the figures are, named ``{kind}_{object}_{finger}.png`` / ``.s
     the norm the convergence analysis predicts from the measured iteration 0 (with the
     sensor noise); a visible warning when measurement and prediction disagree.
 
-The campaign's records are read by :mod:`graspilc.reportdata`; the first four figures
-are drawn by :mod:`graspilc.designfigures`, the others by :mod:`graspilc.learningfigures`
-(:data:`FIGURE_MAKERS`). Next to every figure a ``stem.json`` holds the arrays it draws
-(written by the same calls that draw them, :mod:`graspilc.plotting`), so the figures can
-be checked and re-plotted from data.
+The campaign's records are read by :mod:`graspilc.report.data`; the first four figures
+are drawn by :mod:`graspilc.report.design_figures`, the others by
+:mod:`graspilc.report.learning_figures` (:data:`FIGURE_MAKERS`). Next to every figure a
+``stem.json`` holds the arrays it draws (written by the same calls that draw them,
+:mod:`graspilc.report.plotting`), so the figures can be checked and re-plotted from data.
 
 The page also has tables of the error norms per iteration (as
 :meth:`Store.iteration_stats` computes them, with the reduction from iteration 0), the
@@ -56,18 +56,18 @@ import numpy as np
 import numpy.typing as npt
 from matplotlib.figure import Figure
 
-from graspilc.designfigures import bode_figure, convergence_figure, fit_figure, loop_figure
 from graspilc.errors import GraspilcError, StoreError
-from graspilc.learningfigures import (
+from graspilc.report.data import FigureFile, Pair, Report, collect, note_missing
+from graspilc.report.design_figures import bode_figure, convergence_figure, fit_figure, loop_figure
+from graspilc.report.learning_figures import (
     error_norm_figure,
     error_time_figure,
     feedforward_figure,
     force_time_figure,
 )
-from graspilc.plotting import STYLE, Sidecar, save_figure, slug
-from graspilc.reportdata import FigureFile, Pair, Report, collect, note_missing
+from graspilc.report.plotting import STYLE, Sidecar, save_figure, slug
+from graspilc.report.tables import CSS, flatten, format_number, format_setting, html_table
 from graspilc.store import Store
-from graspilc.tables import CSS, flatten, format_number, format_setting, html_table
 
 __all__ = ["FIGURE_KINDS", "FIGURE_MAKERS", "write_report"]
 

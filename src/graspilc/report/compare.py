@@ -30,10 +30,18 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 
 from graspilc.errors import DataError, StoreError
-from graspilc.plotting import STYLE, Sidecar, new_figure, plot_band, plot_line, save_figure, slug
 from graspilc.records import CampaignInfo, IterationStats
+from graspilc.report.plotting import (
+    STYLE,
+    Sidecar,
+    new_figure,
+    plot_band,
+    plot_line,
+    save_figure,
+    slug,
+)
+from graspilc.report.tables import CSS, flatten, format_setting, html_table
 from graspilc.store import DEFAULT_STORE_PATH, Store
-from graspilc.tables import CSS, flatten, format_setting, html_table
 
 __all__ = ["CampaignRef", "parse_ref", "Entry", "Comparison", "compare", "write_comparison"]
 

@@ -1,6 +1,6 @@
 """HTML tables of the report pages, their stylesheet and how their cells read.
 
-The pages of :mod:`graspilc.report` and :mod:`graspilc.compare` share :data:`CSS` and
+The pages of :mod:`graspilc.report.page` and :mod:`graspilc.report.compare` share :data:`CSS` and
 build every table with :func:`html_table` (every cell escaped, numbers by
 :func:`format_number`); nested settings (a campaign's configuration, a design's checks)
 are listed under dotted names by :func:`flatten` (also the design checks' columns of

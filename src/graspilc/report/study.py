@@ -15,7 +15,7 @@ from typing import Any
 from matplotlib.figure import Figure
 
 from graspilc.errors import StoreError
-from graspilc.plotting import save_figure
+from graspilc.report.plotting import save_figure
 from graspilc.store import Store
 from graspilc.tolerance import OUTCOMES, study_result
 

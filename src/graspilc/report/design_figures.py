@@ -1,8 +1,8 @@
 """The figures of a campaign's design: identification fit, Bode plots, loop shapes, convergence.
 
-Each takes one object and finger's :class:`~graspilc.reportdata.Pair`, the
-:class:`~graspilc.reportdata.Report` (its notes of what is left out) and a
-:data:`~graspilc.plotting.Sidecar` it records the drawn arrays in, and returns the figure
+Each takes one object and finger's :class:`~graspilc.report.data.Pair`, the
+:class:`~graspilc.report.data.Report` (its notes of what is left out) and a
+:data:`~graspilc.report.plotting.Sidecar` it records the drawn arrays in, and returns the figure
 and its caption:
 
 :func:`fit_figure`
@@ -34,8 +34,8 @@ from graspilc import convergence, youla
 from graspilc.config import make_config
 from graspilc.errors import DataError
 from graspilc.lti import freq_response, make_tf
-from graspilc.plotting import Sidecar, new_figure, plot_line
-from graspilc.reportdata import Pair, Report, campaign_law
+from graspilc.report.data import Pair, Report, campaign_law
+from graspilc.report.plotting import Sidecar, new_figure, plot_line
 from graspilc.sysid import ArxModel
 
 __all__ = [

@@ -1,8 +1,8 @@
 """The figures of a campaign's learning, and the check of its error norms against the analysis.
 
-Each figure takes one object and finger's :class:`~graspilc.reportdata.Pair`, the
-:class:`~graspilc.reportdata.Report` (its notes of what is left out) and a
-:data:`~graspilc.plotting.Sidecar` it records the drawn arrays in, and returns the figure
+Each figure takes one object and finger's :class:`~graspilc.report.data.Pair`, the
+:class:`~graspilc.report.data.Report` (its notes of what is left out) and a
+:data:`~graspilc.report.plotting.Sidecar` it records the drawn arrays in, and returns the figure
 and its caption; only ``ok`` iterations are drawn:
 
 :func:`force_time_figure`
@@ -36,8 +36,7 @@ from graspilc import convergence
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import DataError, GraspilcError
 from graspilc.lti import make_tf
-from graspilc.plotting import STYLE, Sidecar, new_figure, plot_band, plot_line, plot_spread
-from graspilc.reportdata import (
+from graspilc.report.data import (
     Pair,
     Report,
     campaign_law,
@@ -46,6 +45,7 @@ from graspilc.reportdata import (
     ok_iterations,
     stack_runs,
 )
+from graspilc.report.plotting import STYLE, Sidecar, new_figure, plot_band, plot_line, plot_spread
 
 __all__ = [
     "TIME_ITERATIONS",

@@ -1,12 +1,12 @@
 """Figures that keep the data they draw: the reports' style, canvas, lines and files.
 
-Every figure of :mod:`graspilc.report` and :mod:`graspilc.compare` is drawn on its own
-Agg canvas (:func:`new_figure`, never registered with pyplot) under :data:`STYLE`. Its
+Every figure of :mod:`graspilc.report.page` and :mod:`graspilc.report.compare` is drawn on
+its own Agg canvas (:func:`new_figure`, never registered with pyplot) under :data:`STYLE`. Its
 lines and bands are drawn by :func:`plot_line`, :func:`plot_band` and
 :func:`plot_spread`, which record exactly the arrays drawn in a :data:`Sidecar`;
 :func:`save_figure` writes ``stem.png``, ``stem.svg`` and that record as ``stem.json``
 (:func:`write_sidecar`, strict JSON), so a figure can be checked and re-plotted from data;
-the figures of :mod:`graspilc.studyreport` are saved by it too, without a record.
+the figures of :mod:`graspilc.report.study` are saved by it too, without a record.
 """
 
 from __future__ import annotations
