@@ -245,7 +245,7 @@ class ObjectPlan:
 
     name: str
     key: int
-    """Seed key of the object (:func:`object_key`)."""
+    """Seed key of the object (:func:`graspilc.seeds.object_key`)."""
     plans: list[FingerPlan]
     """The fingers that learn on this object (none: every finger was refused)."""
     reference: Array  # (fingers, N)

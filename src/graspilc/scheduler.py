@@ -37,7 +37,7 @@ class TaskResult:
 def plan_task(
     config: CampaignConfig, obj: str, stored: StoredInputs, hand_factory: HandFactory
 ) -> TaskResult:
-    """:func:`plan_object` on a hand of its own, its writes recorded (a pool's task)."""
+    """A pool's task: :func:`graspilc.planning.plan_object` on a hand of its own, recorded."""
     events = Recorder()
     try:
         with hand_factory(config, obj) as hand:
@@ -53,7 +53,7 @@ def run_task(
     states: Sequence[RunState | None],
     hand_factory: HandFactory,
 ) -> TaskResult:
-    """:func:`learn` on a hand of its own, its writes recorded (a pool's task)."""
+    """A pool's task: :func:`graspilc.learning_run.learn` on a hand of its own, recorded."""
     events = Recorder()
     try:
         with hand_factory(config, plan.name) as hand:
