@@ -1,4 +1,4 @@
-"""Tests of graspilc.compare: campaigns of several stores on shared axes, numbers read back."""
+"""Tests of graspilc.report.compare: campaigns of several stores on shared axes, numbers read back."""
 
 from __future__ import annotations
 
