@@ -1,4 +1,4 @@
-"""Tests of graspilc.report.compare: campaigns of several stores on shared axes, numbers read back."""
+"""Tests of graspilc.report.compare: campaigns of several stores on shared axes, read back."""
 
 from __future__ import annotations
 
