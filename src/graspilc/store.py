@@ -31,12 +31,12 @@ import sqlite3
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
 
 from graspilc import __version__
+from graspilc.closing import Closing
 from graspilc.errors import DataError, StoreError
 from graspilc.records import ARRAY_FIELDS, DesignRecord, Iteration, ModelRecord, encode_array
 from graspilc.storefile import (
@@ -89,7 +89,7 @@ def _check_campaign_status(status: str) -> None:
 
 
 @translate_sqlite_errors
-class Store(StoreQueries):
+class Store(Closing, StoreQueries):
     """A graspilc experiment store in one SQLite file: its queries, and every write.
 
     Parameters
@@ -169,17 +169,6 @@ class Store(StoreQueries):
     def close(self) -> None:
         """Close the connection; every saved iteration is already committed."""
         self._conn.close()
-
-    def __enter__(self) -> Store:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # --- campaign locks -------------------------------------------------------------
 

@@ -11,12 +11,11 @@ from __future__ import annotations
 import abc
 import enum
 from dataclasses import dataclass, field
-from types import TracebackType
-from typing import Self
 
 import numpy as np
 import numpy.typing as npt
 
+from graspilc.closing import Closing
 from graspilc.errors import DataError
 from graspilc.objects import FINGERS, SAMPLE_PERIOD_S
 
@@ -137,7 +136,7 @@ class Reading:
     extras: dict[str, float] = field(default_factory=dict)
 
 
-class Hand(abc.ABC):
+class Hand(Closing):
     """A five-finger hand driven one control period at a time.
 
     Subclasses set ``period_s`` and ``limits`` and implement :meth:`reset`,
@@ -173,14 +172,3 @@ class Hand(abc.ABC):
     def close(self) -> None:
         """Release the hand and free its resources; default: release only."""
         self.release()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -31,11 +31,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 
 import numpy as np
 import numpy.typing as npt
 
+from graspilc.closing import Closing
 from graspilc.errors import HandError
 from graspilc.hands.base import Hand
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
@@ -166,7 +166,7 @@ Sampler = Callable[[Tick], npt.ArrayLike]
 """Answers a tick with the five ADC counts the firmware is about to read."""
 
 
-class Chip:
+class Chip(Closing):
     """The firmware ELF on simavr's ATmega328P, its UART on :attr:`port`.
 
     Parameters
@@ -339,19 +339,8 @@ class Chip:
         if self.error is not None:
             raise HandError(f"the emulated chip's inputs failed: {self.error!r}") from self.error
 
-    def __enter__(self) -> Chip:
-        return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
-
-class FirmwareEmulator:
+class FirmwareEmulator(Closing):
     """The firmware on simavr with ``hand`` behind its pins: what ``emulate --firmware`` runs.
 
     At every board tick the pulse widths the firmware sent since the previous one become
@@ -411,14 +400,3 @@ class FirmwareEmulator:
             self.chip.close()
         finally:
             self.hand.close()
-
-    def __enter__(self) -> FirmwareEmulator:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
