@@ -11,32 +11,33 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from graspilc import campaign, store
+from graspilc import campaign
 from graspilc.config import make_config
+from graspilc.store import Store, writes
 
 
 def largest_wal(folder: Path, name: str, autocheckpoint: int, limit: int) -> tuple[int, int, int]:
     """(grasps, largest WAL in bytes, store bytes) of one campaign under one WAL policy."""
     path = folder / f"{name}.sqlite"
     wal = folder / f"{name}.sqlite-wal"
-    saved = store.WAL_AUTOCHECKPOINT_PAGES, store.JOURNAL_SIZE_LIMIT_BYTES
-    store.WAL_AUTOCHECKPOINT_PAGES, store.JOURNAL_SIZE_LIMIT_BYTES = autocheckpoint, limit
+    saved = writes.WAL_AUTOCHECKPOINT_PAGES, writes.JOURNAL_SIZE_LIMIT_BYTES
+    writes.WAL_AUTOCHECKPOINT_PAGES, writes.JOURNAL_SIZE_LIMIT_BYTES = autocheckpoint, limit
     sizes: list[int] = []
     cfg = make_config(
         {"backend": "lti", "objects": ["spool"], "runs": 10, "iterations": 29, "samples": 200}
     )
     try:
-        with store.Store(path) as db:
+        with Store(path) as db:
             campaign.start(cfg, db, lambda *_: sizes.append(wal.stat().st_size))
         return len(sizes), max(sizes), path.stat().st_size  # closed: all in the store
     finally:
-        store.WAL_AUTOCHECKPOINT_PAGES, store.JOURNAL_SIZE_LIMIT_BYTES = saved
+        writes.WAL_AUTOCHECKPOINT_PAGES, writes.JOURNAL_SIZE_LIMIT_BYTES = saved
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name, auto, limit in [
-            ("graspilc policy", store.WAL_AUTOCHECKPOINT_PAGES, store.JOURNAL_SIZE_LIMIT_BYTES),
+            ("graspilc policy", writes.WAL_AUTOCHECKPOINT_PAGES, writes.JOURNAL_SIZE_LIMIT_BYTES),
             ("SQLite defaults", 1000, -1),
         ]:
             grasps, wal, db = largest_wal(Path(tmp), name.split()[0], auto, limit)

@@ -5,7 +5,7 @@ import numpy as np
 from graspilc import ilc, planning
 from graspilc.config import make_config
 from graspilc.lti import relative_degree
-from graspilc.records import ModelRecord
+from graspilc.store.records import ModelRecord
 
 
 def test_the_advice_of_a_failed_design_works_and_the_target_has_the_plants_delay():

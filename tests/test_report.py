@@ -16,9 +16,9 @@ from graspilc.cli import app
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError, StoreError
 from graspilc.lti import apply, make_tf, parts
-from graspilc.records import DesignRecord, Iteration, ModelRecord
 from graspilc.report import FIGURE_KINDS, write_report
 from graspilc.store import Store
+from graspilc.store.records import DesignRecord, Iteration, ModelRecord
 from graspilc.sysid import ArxModel
 
 DT = 0.0568

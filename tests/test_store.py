@@ -18,7 +18,10 @@ from typer.testing import CliRunner
 from graspilc import __version__
 from graspilc.cli import app
 from graspilc.errors import DataError, StoreError
-from graspilc.records import (
+from graspilc.store import Store
+from graspilc.store.file import SCHEMA_VERSION
+from graspilc.store.queries import EXPORT_COLUMNS, StoreQueries
+from graspilc.store.records import (
     ARRAY_FIELDS,
     DesignRecord,
     Iteration,
@@ -27,9 +30,6 @@ from graspilc.records import (
     decode_array,
     encode_array,
 )
-from graspilc.store import Store
-from graspilc.storefile import SCHEMA_VERSION
-from graspilc.storequeries import EXPORT_COLUMNS, StoreQueries
 
 DT = 0.0568
 N = 40

@@ -21,7 +21,8 @@ from graspilc import campaign
 from graspilc.cli import app
 from graspilc.config import make_config
 from graspilc.errors import StoreError
-from graspilc.store import JOURNAL_SIZE_LIMIT_BYTES, Store
+from graspilc.store import Store
+from graspilc.store.writes import JOURNAL_SIZE_LIMIT_BYTES
 
 runner = CliRunner()
 LTI = ["run", "--backend", "lti", "--object", "spool", "--runs", "2", "--iterations", "2"]

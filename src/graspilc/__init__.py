@@ -88,8 +88,8 @@ _EXPORTS: dict[str, str] = {
     "start": "graspilc.campaign",
     "resume": "graspilc.campaign",
     "summary": "graspilc.campaign",
-    "Store": "graspilc.store",
-    "DEFAULT_STORE_PATH": "graspilc.store",
+    "Store": "graspilc.store.writes",
+    "DEFAULT_STORE_PATH": "graspilc.store.writes",
     # errors
     "GraspilcError": "graspilc.errors",
     "DataError": "graspilc.errors",

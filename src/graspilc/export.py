@@ -34,10 +34,10 @@ import numpy as np
 
 from graspilc.atomicfile import written_atomically
 from graspilc.errors import StoreError
-from graspilc.records import ARRAY_FIELDS, Grouped
 from graspilc.report.tables import flatten
 from graspilc.store import Store
-from graspilc.storequeries import EXPORT_UNITS
+from graspilc.store.queries import EXPORT_UNITS
+from graspilc.store.records import ARRAY_FIELDS, Grouped
 
 __all__ = [
     "WHAT",

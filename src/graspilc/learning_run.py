@@ -21,9 +21,9 @@ from graspilc.config import CampaignConfig
 from graspilc.hands.base import Hand
 from graspilc.planning import MAX_FAILED_IN_A_ROW, ObjectPlan
 from graspilc.progress import Job, Sink
-from graspilc.records import Iteration, RunState
 from graspilc.seeds import trial_seed
 from graspilc.store import Store
+from graspilc.store.records import Iteration, RunState
 
 __all__ = ["next_feedforward", "learn", "run_states"]
 

@@ -26,9 +26,9 @@ from graspilc.errors import DesignError, HandError, IdentificationError
 from graspilc.hands.base import FINGERS, Hand
 from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.progress import Job, Sink
-from graspilc.records import DesignRecord, ModelRecord
 from graspilc.seeds import object_key, trial_seed
 from graspilc.store import Store
+from graspilc.store.records import DesignRecord, ModelRecord
 
 __all__ = [
     "IDENT_SAMPLES",

@@ -17,8 +17,8 @@ from typing import Any, Protocol
 from graspilc.config import CampaignConfig
 from graspilc.errors import HandError, StoreError
 from graspilc.hands.base import Hand
-from graspilc.records import DesignRecord, Iteration, ModelRecord
 from graspilc.store import Store
+from graspilc.store.records import DesignRecord, Iteration, ModelRecord
 
 __all__ = [
     "Progress",

@@ -19,8 +19,8 @@ from graspilc.learning_run import learn, run_states
 from graspilc.parallel import Pool
 from graspilc.planning import ObjectPlan, StoredInputs, nothing_learns, plan_object, stored_inputs
 from graspilc.progress import HandFactory, Job, Recorder, StoreSink, Tally, record_end
-from graspilc.records import RunState
 from graspilc.store import Store
+from graspilc.store.records import RunState
 
 __all__ = ["TaskResult", "plan_task", "run_task", "Scheduler"]
 

@@ -30,7 +30,6 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 
 from graspilc.errors import DataError, StoreError
-from graspilc.records import CampaignInfo, IterationStats
 from graspilc.report.plotting import (
     STYLE,
     Sidecar,
@@ -42,6 +41,7 @@ from graspilc.report.plotting import (
 )
 from graspilc.report.tables import CSS, flatten, format_setting, html_table
 from graspilc.store import DEFAULT_STORE_PATH, Store
+from graspilc.store.records import CampaignInfo, IterationStats
 
 __all__ = ["CampaignRef", "parse_ref", "Entry", "Comparison", "compare", "write_comparison"]
 

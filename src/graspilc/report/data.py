@@ -22,7 +22,8 @@ from graspilc import ilc, planning
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError
 from graspilc.lti import make_tf
-from graspilc.records import (
+from graspilc.store import Store
+from graspilc.store.records import (
     CampaignInfo,
     DesignRecord,
     Grouped,
@@ -31,7 +32,6 @@ from graspilc.records import (
     ModelRecord,
     RunInfo,
 )
-from graspilc.store import Store
 
 __all__ = [
     "Pair",

@@ -22,7 +22,8 @@ import numpy.typing as npt
 
 from graspilc.atomicfile import written_atomically
 from graspilc.errors import StoreError
-from graspilc.records import (
+from graspilc.store.file import CampaignLock, translate_sqlite_errors
+from graspilc.store.records import (
     ARRAY_FIELDS,
     CampaignInfo,
     DesignRecord,
@@ -37,7 +38,6 @@ from graspilc.records import (
     StudySample,
     decode_array,
 )
-from graspilc.storefile import CampaignLock, translate_sqlite_errors
 
 __all__ = [
     "EXPORT_UNITS",

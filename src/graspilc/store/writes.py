@@ -1,27 +1,10 @@
-"""Crash-safe SQLite experiment store: campaigns, models, designs and every iteration.
+"""Opening an experiment store, and every write: :class:`Store`.
 
-One file (standard-library :mod:`sqlite3`, WAL journal, foreign keys on) holds, per
-campaign, its configuration, the identified model and the design of each object and
-finger, and every iteration of every learning run with its arrays. Each saved iteration
-is one transaction together with its run's learning memory, so a campaign killed at any
-moment (``SIGKILL`` included) loses at most the iteration in flight, and
-:meth:`Store.done` and :meth:`Store.run_state` let it continue exactly where it stopped.
-
-Arrays are stored as little-endian float64 BLOBs next to their length and round-trip
-bit for bit. An iteration is keyed by (campaign, object, finger, run, iteration); saving
-the same key twice is an error (:class:`~graspilc.errors.StoreError`), never a silent
-overwrite, so a resume that skips the done set can neither lose nor duplicate an
-iteration.
-
-The error norm of an iteration is the Euclidean 2-norm of its stored error array, the
-definition used throughout graspilc; :meth:`Store.iteration_stats` recomputes it from
-the stored arrays so a campaign's printed summary can be reproduced from the store.
-
-The store is built in layers, one module each: :mod:`graspilc.records` (the records it
-writes and returns, and their array encoding), :mod:`graspilc.storefile` (the SQLite
-file: schema, opening checks, error translation, campaign locks),
-:mod:`graspilc.storequeries` (every query and the long-form export: what a store opened
-read-only answers) and this module (opening a store, and every write).
+A :class:`Store` opens (or creates) the SQLite file of :mod:`graspilc.store.file`, answers
+every query of :class:`~graspilc.store.queries.StoreQueries` and writes campaigns, models,
+designs, iterations and tolerance studies. Each saved iteration is one transaction
+together with its run's learning memory; saving the same iteration key twice is a
+:class:`~graspilc.errors.StoreError`, never a silent overwrite.
 """
 
 from __future__ import annotations
@@ -38,8 +21,7 @@ import numpy as np
 from graspilc import __version__
 from graspilc.closing import Closing
 from graspilc.errors import DataError, StoreError
-from graspilc.records import ARRAY_FIELDS, DesignRecord, Iteration, ModelRecord, encode_array
-from graspilc.storefile import (
+from graspilc.store.file import (
     CampaignLock,
     connect,
     explain_sqlite,
@@ -50,7 +32,8 @@ from graspilc.storefile import (
     translate_sqlite_errors,
     utc_now,
 )
-from graspilc.storequeries import StoreQueries
+from graspilc.store.queries import StoreQueries
+from graspilc.store.records import ARRAY_FIELDS, DesignRecord, Iteration, ModelRecord, encode_array
 
 __all__ = [
     "DEFAULT_STORE_PATH",
