@@ -3,7 +3,7 @@
 :func:`export` writes one file:
 
 ``iterations`` (CSV or Parquet)
-    Long form, one row per sample, the columns of :data:`graspilc.storequeries.EXPORT_COLUMNS`
+    Long form, one row per sample, the columns of :data:`graspilc.store.queries.EXPORT_COLUMNS`
     (units in the names: ``force_n``, ``servo_deg``, ...); :meth:`Store.export`.
 ``models`` (CSV)
     One row per identified model: sample period, ARX coefficients of ``P(z)`` in

@@ -212,6 +212,7 @@ class Chip(Closing):
         self.events: list[tuple[str, float, str]] = []
         self.error: BaseException | None = None
         self.stats: tuple[int, float, float] | None = None
+        self._quitting = False
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         # A file, not a pipe: a pipe nobody reads could fill and stall the chip; closed by close().
@@ -265,8 +266,13 @@ class Chip(Closing):
                     if counts.shape != (5,) or np.any((counts < 0) | (counts > 1023)):
                         raise HandError(f"expected five ADC counts in 0..1023, found {counts}")
                     mv = counts_to_millivolts(counts)
-                    self._proc.stdin.write("adc " + " ".join(map(str, mv)) + "\n")
-                    self._proc.stdin.flush()
+                    try:
+                        self._proc.stdin.write("adc " + " ".join(map(str, mv)) + "\n")
+                        self._proc.stdin.flush()
+                    except BrokenPipeError:
+                        if not self._quitting:
+                            raise
+                        continue  # a tick answered after quit: read on to the harness's stats
                     with self._changed:
                         self.ticks += 1
                         self._changed.notify_all()
@@ -278,12 +284,15 @@ class Chip(Closing):
                 elif words[0] == "stats":
                     self.stats = (int(words[1]), float(words[2]), float(words[3]))
         except BaseException as exc:  # reported by close(); the chip then stops
-            self.error = exc
-            with contextlib.suppress(OSError, ValueError):
-                self._proc.kill()
+            self._fail(exc)
         finally:
             with self._changed:
                 self._changed.notify_all()
+
+    def _fail(self, exc: BaseException) -> None:
+        self.error = exc
+        with contextlib.suppress(OSError, ValueError):
+            self._proc.kill()
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         """Wait until ``predicate()`` holds (checked at every tick and event) or the timeout."""
@@ -324,6 +333,7 @@ class Chip(Closing):
     def close(self) -> None:
         """Stop the chip; re-raise an error of the sampler if there was one."""
         if self.running:
+            self._quitting = True
             with contextlib.suppress(HandError):
                 self._send("quit")
             try:

@@ -195,7 +195,7 @@ def ok_iterations(p: Pair, iteration: int) -> list[Iteration]:
 def stack_runs(p: Pair, report: Report, j: int, field_name: str, what: str) -> tuple[Array, Array]:
     """Time (s) and the ``ok`` runs' arrays of iteration j, cut to the shortest run.
 
-    ``field_name`` is the :class:`~graspilc.records.Iteration` array stacked (one row a
+    ``field_name`` is the :class:`~graspilc.store.records.Iteration` array stacked (one row a
     run); ``what`` names the figure in the note a cut adds to ``report.missing``.
     """
     its = ok_iterations(p, j)
