@@ -214,25 +214,37 @@ def test_a_full_disk_interrupts_the_campaign_and_it_resumes_exactly(tmp_path, sm
     assert_same(arrays(whole), arrays(full))
 
 
-def test_one_process_runs_a_campaign_and_a_killed_one_reads_as_killed(tmp_path):
-    path = tmp_path / "s.sqlite"
+def long_campaign(path: Path, stderr: int) -> subprocess.Popen:
+    """An lti campaign (10 runs x 41 grasps) into ``path`` in its own process, to interrupt."""
     args = ["--backend", "lti", "--object", "spool", "--runs", "10", "--iterations", "40"]
-    child = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-m", "graspilc", "run", *args, "--store", str(path)],
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stderr=stderr,
+        text=True,
     )
+
+
+def wait_for_grasps(child: subprocess.Popen, path: Path, n: int) -> None:
+    """Wait until campaign 1 in ``path`` has stored ``n`` grasps, the campaign still running."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            with Store(path, readonly=True) as db:
+                if len(db.done(1)) >= n:
+                    return
+        except StoreError:
+            pass  # not created yet
+        assert child.poll() is None, "the campaign ended before it could be checked"
+        time.sleep(0.05)
+    raise AssertionError(f"fewer than {n} grasps stored in {path} within 120 s")
+
+
+def test_one_process_runs_a_campaign_and_a_killed_one_reads_as_killed(tmp_path):
+    path = tmp_path / "s.sqlite"
+    child = long_campaign(path, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                with Store(path, readonly=True) as db:
-                    if len(db.done(1)) >= 3:
-                        break
-            except StoreError:
-                pass  # not created yet
-            assert child.poll() is None, "the campaign ended before it could be checked"
-            time.sleep(0.05)
+        wait_for_grasps(child, path, 3)
         listed = json.loads(
             runner.invoke(app, ["runs", "list", "--store", str(path), "--json"]).stdout
         )
@@ -278,22 +290,8 @@ def test_runs_delete_removes_one_campaign_and_nothing_else(tmp_path):
 
 def test_ctrl_c_names_the_campaign_to_resume(tmp_path):
     path = tmp_path / "s.sqlite"
-    args = ["--backend", "lti", "--object", "spool", "--runs", "10", "--iterations", "40"]
-    child = subprocess.Popen(
-        [sys.executable, "-m", "graspilc", "run", *args, "--store", str(path)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and child.poll() is None:
-        try:
-            with Store(path, readonly=True) as db:
-                if len(db.done(1)) >= 2:
-                    break
-        except StoreError:
-            pass
-        time.sleep(0.05)
+    child = long_campaign(path, stderr=subprocess.PIPE)
+    wait_for_grasps(child, path, 2)
     child.send_signal(signal.SIGINT)
     _, err = child.communicate(timeout=60)
     assert child.returncode == 130

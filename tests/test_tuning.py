@@ -141,12 +141,9 @@ def _cli_json(*args):
     return json.loads(res.stdout)
 
 
-def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
-    """Default learning settings on P = (0.35z + 0.12)/(z² - 1.2z + 0.45), dt 0.02, poles
-    -5, -8 (a fixed 2 Hz D ended at 11.5-13.8 N): at most 2 N, and within 1.5x of
-    √2 σ √N plus the unreachable start; never above iteration 0."""
-    (num, den, dt, poles) = NEW_USER
-    out = _cli_json(
+def _simulate(num, den, dt, poles, *extra):
+    """``graspilc simulate --json`` on the plant num/den (dt) with the closed-loop poles."""
+    return _cli_json(
         "simulate",
         "--plant-num",
         ",".join(map(str, num)),
@@ -155,7 +152,16 @@ def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
         "--dt",
         str(dt),
         f"--poles={poles[0]},{poles[1]}",
+        *extra,
     )
+
+
+def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
+    """Default learning settings on P = (0.35z + 0.12)/(z² - 1.2z + 0.45), dt 0.02, poles
+    -5, -8 (a fixed 2 Hz D ended at 11.5-13.8 N): at most 2 N, and within 1.5x of
+    √2 σ √N plus the unreachable start; never above iteration 0."""
+    (num, den, dt, poles) = NEW_USER
+    out = _simulate(num, den, dt, poles)
     means = [it["error_norm_mean"] for it in out["iterations"]]
     sigma, n = 0.05, 90
     d = _design(num, den, dt, poles)
@@ -178,22 +184,7 @@ def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
 )
 def test_simulate_defaults_never_end_above_iteration_0(plant):
     num, den, dt, poles = plant
-    out = _cli_json(
-        "simulate",
-        "--plant-num",
-        ",".join(map(str, num)),
-        "--plant-den",
-        ",".join(map(str, den)),
-        "--dt",
-        str(dt),
-        f"--poles={poles[0]},{poles[1]}",
-        "--runs",
-        "3",
-        "--iterations",
-        "6",
-        "--plant-error",
-        "0.3",
-    )
+    out = _simulate(num, den, dt, poles, "--runs", "3", "--iterations", "6", "--plant-error", "0.3")
     assert out["learning"]["acceptable"]
     means = [it["error_norm_mean"] for it in out["iterations"]]
     assert max(means[1:]) < means[0]
