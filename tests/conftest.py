@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
 # One BLAS thread: the lifted analyses multiply many small (N x N) matrices, which a
 # multi-threaded BLAS slows down several-fold on a shared 2-core machine.
@@ -20,10 +21,15 @@ DT = 0.0568
 @pytest.fixture(autouse=True)
 def _outside_the_repository(
     tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Each test runs in a folder of its own: a store or MuJoCo's MUJOCO_LOG.TXT written to
-    the current folder never lands in the repository."""
+) -> Iterator[None]:
+    """Each test runs in a folder of its own (a store or MuJoCo's MUJOCO_LOG.TXT written to
+    the current folder never lands in the repository) and leaves the environment as it
+    found it (a command that sets MUJOCO_GL in-process must not change later tests)."""
     monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+    saved = dict(os.environ)
+    yield
+    os.environ.clear()
+    os.environ.update(saved)
 
 
 @pytest.fixture(scope="session")

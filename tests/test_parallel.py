@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from graspilc import campaign, parallel
+from graspilc import campaign, parallel, scheduler
 from graspilc.cli import app
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import ConfigError, HandError
@@ -134,3 +137,64 @@ def test_a_real_dask_cluster_runs_the_campaign_the_serial_campaign_runs(tmp_path
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["objects"] == json.loads(serial.stdout)["objects"]
     assert store_rows(tmp_path / "a.sqlite") == store_rows(tmp_path / "b.sqlite")
+
+
+DIE_AFTER_ONE_GRASP = """
+import os, sys
+from graspilc.store.writes import Store
+save = Store.save_iterations
+def save_then_die(self, *args, **kwargs):
+    save(self, *args, **kwargs)
+    os._exit(9)  # as SIGKILL would: no cleanup, no stop record, the lock left behind
+Store.save_iterations = save_then_die
+from graspilc.cli import app
+app(sys.argv[1:], prog_name="graspilc")
+"""
+"""A campaign's process that dies right after storing its first grasp (the workers with it)."""
+
+
+@pytest.mark.slow
+def test_death_after_every_stored_grasp_resumes_to_the_uninterrupted_store(tmp_path):
+    """Each process stores one grasp and dies; the chain of resumes on two workers ends
+    with the store of one uninterrupted campaign, the convergence stop included."""
+    options = ["--backend", "lti", "--object", "spool", "--runs", "2", "--iterations", "4"]
+    options += ["--converge-tol", "0.2", "--workers", "2"]
+    whole = tmp_path / "whole.sqlite"
+    done = runner.invoke(app, ["run", *options, "--store", str(whole)])
+    assert done.exit_code == 0, done.output
+    chain = tmp_path / "chain.sqlite"
+    command = [sys.executable, "-c", DIE_AFTER_ONE_GRASP, "run"]
+    deaths = 0
+    result = subprocess.run([*command, *options, "--store", str(chain)], capture_output=True)
+    while result.returncode == 9:
+        deaths += 1
+        assert deaths <= 10, "more deaths than grasps: the resume stores nothing new"
+        resume = ["--resume", "1", "--workers", "2", "--store", str(chain)]
+        result = subprocess.run([*command, *resume], capture_output=True)
+    assert result.returncode == 0, result.stderr.decode()
+    with sqlite3.connect(whole) as conn:
+        (grasps,) = conn.execute("SELECT COUNT(*) FROM iterations").fetchone()
+        stops = [why for (why,) in conn.execute("SELECT stop_reason FROM runs")]
+    assert any(s and s.startswith("converged") for s in stops), stops  # the stop rule acted
+    assert grasps < 2 * 5  # ... and stopped a run early
+    assert deaths == grasps  # every grasp was the last act of a process
+    assert store_rows(chain) == store_rows(whole)
+
+
+def test_the_state_a_worker_records_with_each_grasp_holds_that_grasps_norms_alone():
+    """A worker records every grasp of a run before the store's process writes any: the
+    learning memory written with grasp j must hold the error norms of grasps 0..j only
+    (a resume after a kill between two of them reads it)."""
+    config = make_config({"backend": "lti", "objects": ["spool"], "runs": 1, "iterations": 3})
+    nothing_stored = ({"thumb": None}, {"thumb": False}, {"thumb": ""})
+    planned = scheduler.plan_task(config, "spool", nothing_stored, campaign.make_hand)
+    assert planned.plan is not None and planned.error is None
+    done = scheduler.run_task(config, planned.plan, 0, [None], campaign.make_hand)
+    assert done.error is None
+    grasps = [args for name, args in done.events.events if name == "grasp"]
+    assert len(grasps) == 4
+    for j, (records, guards) in enumerate(grasps):
+        assert records[0].iteration == j
+        norms = guards[0]["norms"]
+        assert len(norms) == j + 1
+        assert norms[-1] == pytest.approx(float(np.linalg.norm(records[0].error)))

@@ -100,6 +100,7 @@ _EXPORTS: dict[str, str] = {
     "HandError": "graspilc.errors",
     "ProtocolError": "graspilc.errors",
     "StoreError": "graspilc.errors",
+    "PoolError": "graspilc.errors",
 }
 """Where each public name lives: imported from there on first use."""
 

@@ -27,6 +27,7 @@ from contextlib import ExitStack
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from graspilc import tuning, youla
 from graspilc.config import CampaignConfig
@@ -172,6 +173,8 @@ def execute_jobs(
         )
     tally = Tally(progress, sum(j.grasps for j in jobs))
     with ExitStack() as held:  # one process runs a campaign: a second one is refused
+        # One BLAS thread, as on the workers: the same numbers here as on a pool.
+        held.enter_context(threadpool_limits(limits=1, user_api="blas"))
         for job in jobs:
             held.enter_context(store.hold(job.cid))
         if pool is None:

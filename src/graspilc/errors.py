@@ -15,6 +15,7 @@ __all__ = [
     "HandError",
     "ProtocolError",
     "StoreError",
+    "PoolError",
 ]
 
 
@@ -52,3 +53,7 @@ class ProtocolError(HandError, ValueError):
 
 class StoreError(GraspilcError, OSError):
     """The experiment store cannot be opened, read or written."""
+
+
+class PoolError(GraspilcError, RuntimeError):
+    """The worker processes or the Dask cluster running a campaign's tasks went away."""

@@ -125,7 +125,9 @@ def learn(
                     note=note,
                 )
             )
-            guard_states.append(guards[i].to_dict() | {"norms": norms[i]})
+            # a copy: a worker records every grasp before any is stored, and the state stored
+            # with a grasp must hold the norms up to that grasp alone (a resume reads it)
+            guard_states.append(guards[i].to_dict() | {"norms": list(norms[i])})
         sink.grasp(records, guard_states)
         if log.ok:
             failed_in_a_row = 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import select
 import signal
 import threading
 import time
@@ -83,6 +84,22 @@ def _init_worker(campaign_pid: int) -> None:
 
 
 def _exit_with(campaign_pid: int) -> None:
+    """Leave the moment the campaign's process ends.
+
+    A pidfd (Linux) turns readable when the process exits, before its parent reaps it:
+    a killed campaign whose parent waits for the output pipes the workers hold (a
+    ``subprocess.run`` capturing them) is a zombie that ``kill(pid, 0)`` still finds,
+    and polling it would wait for each other forever. Elsewhere: polling.
+    """
+    try:
+        pidfd = os.pidfd_open(campaign_pid)
+    except ProcessLookupError:
+        os._exit(1)
+    except (AttributeError, OSError):  # no pidfd here: poll the process instead
+        pidfd = None
+    if pidfd is not None:
+        select.select([pidfd], [], [])
+        os._exit(1)
     while True:
         try:
             os.kill(campaign_pid, 0)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from graspilc.config import CampaignConfig
-from graspilc.errors import HandError, StoreError
+from graspilc.errors import HandError, PoolError, StoreError
 from graspilc.hands.base import Hand
 from graspilc.store import Store
 from graspilc.store.records import DesignRecord, Iteration, ModelRecord
@@ -147,10 +147,11 @@ class Job:
 def record_end(store: Store, job: Job, exc: BaseException) -> str:
     """Record how a campaign ended on ``exc``; returns the message.
 
-    Ctrl+C, a lost hand and a store that cannot be written (a full disk) interrupt it:
-    it resumes where it stopped. If even the status cannot be written, it stays.
+    Ctrl+C, a lost hand, lost workers (a Dask cluster that died) and a store that
+    cannot be written (a full disk) interrupt it: it resumes where it stopped. If even
+    the status cannot be written, it stays.
     """
-    lost = isinstance(exc, KeyboardInterrupt | HandError | StoreError)
+    lost = isinstance(exc, KeyboardInterrupt | HandError | PoolError | StoreError)
     with suppress(StoreError):  # the store refuses writes (a full disk): the grasps are intact
         store.set_status(job.cid, "interrupted" if lost else "failed")
     return str(exc) or type(exc).__name__

@@ -10,11 +10,11 @@ loses at most the runs in flight; a resume redoes them with the same numbers).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, wait
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, CancelledError, Future, wait
 from dataclasses import dataclass
 
 from graspilc.config import CampaignConfig
-from graspilc.errors import GraspilcError
+from graspilc.errors import GraspilcError, PoolError
 from graspilc.learning_run import learn, run_states
 from graspilc.parallel import Pool
 from graspilc.planning import ObjectPlan, StoredInputs, nothing_learns, plan_object, stored_inputs
@@ -151,7 +151,7 @@ class Scheduler:
         while not step.future.done():
             wait({step.future, *self.plan_futures.values()}, return_when=FIRST_COMPLETED)
             self._submit()
-        result = step.future.result()  # a lost worker or a task that did not pickle raises
+        result = self._result(step.future)
         self.outstanding.discard(step.future)
         step.future = None  # let the result go once it is stored
         if step.run is None:
@@ -163,6 +163,22 @@ class Scheduler:
             self._failed(step, result.error)
         elif step.run is None and result.plan is not None and not result.plan.plans:
             sink.skip(step.job.config.runs * (step.job.config.iterations + 1))
+
+    def _result(self, future: Future[TaskResult]) -> TaskResult:
+        """A task's result; a pool that lost it is a :class:`PoolError` (resumable).
+
+        The tasks this scheduler cancels are never asked for their result, so a
+        cancelled task here is the pool's doing: its processes or its cluster are gone.
+        A task that did not pickle raises as it is.
+        """
+        try:
+            return future.result()
+        except (CancelledError, BrokenExecutor) as exc:
+            raise PoolError(
+                f"the workers on {self.pool.where} went away mid-campaign "
+                f"({type(exc).__name__}: {exc or 'task cancelled'}); every grasp stored so "
+                "far is kept: start the workers (or the cluster) again and resume"
+            ) from None
 
     def _plan(self, job: Job, obj_index: int) -> ObjectPlan:
         plan = self.plans[job.cid, obj_index]
@@ -191,7 +207,7 @@ class Scheduler:
         """Submit, in serial order, the waiting steps whose input is known."""
         for key, f in list(self.plan_futures.items()):  # plans done: their runs can go
             if f.done():
-                self.plans[key] = f.result().plan
+                self.plans[key] = self._result(f).plan
                 del self.plan_futures[key]
         keep: list[_Step] = []
         for i, step in enumerate(self.waiting):

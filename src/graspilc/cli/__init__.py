@@ -5,12 +5,22 @@ Errors that graspilc raises on purpose exit with status 2 and their message on s
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Any
 
-import typer
+from graspilc.parallel import ONE_THREAD
 
-from graspilc.cli import campaigns, design, figures, hand, identify, runs, study
+# One BLAS thread in the command line's process, set before NumPy loads (it reads them
+# once): graspilc multiplies small matrices, which a multi-threaded BLAS slows down on a
+# busy machine, and the worker processes use one thread, so a campaign's numbers are
+# the same bit for bit whether it runs here or on workers.
+for _name, _value in ONE_THREAD.items():
+    os.environ.setdefault(_name, _value)
+
+import typer  # noqa: E402
+
+from graspilc.cli import campaigns, design, figures, hand, identify, runs, study  # noqa: E402
 
 __all__ = ["app"]
 

@@ -124,6 +124,11 @@ def run(
         display = live_display(progress, err_console)
     path = store or DEFAULT_STORE_PATH
     started: list[int] = [] if resume_id is None else [resume_id]
+    serial_port: list[str] = []  # a serial campaign resumes on a port: the hint names it
+
+    def resume_line(cid: int | str) -> str:
+        port_option = f" --port {serial_port[0]}" if serial_port else ""
+        return f"`graspilc run --resume {cid} --store {path}{port_option}`"
 
     def job() -> dict[str, Any]:
         if resume_id is not None:
@@ -133,41 +138,43 @@ def run(
                     "give no other campaign option (only --iterations, to learn on, "
                     "and --port, for a serial campaign on another port)"
                 )
-            with (
-                Store(path, create=False) as db,
-                pool_for(db.campaign(resume_id).config["backend"], workers, scheduler) as pool,
-                display,
-            ):
-                campaign.resume(
-                    db,
-                    resume_id,
-                    tick,
-                    overrides.get("iterations"),
-                    port=overrides.get("port"),
-                    pool=pool,
-                )
-                return campaign.summary(db, resume_id)
+            with Store(path, create=False) as db:
+                stored = db.campaign(resume_id).config
+                if stored["backend"] == "serial":
+                    serial_port.append(str(overrides.get("port") or stored.get("port")))
+                with pool_for(stored["backend"], workers, scheduler) as pool, display:
+                    campaign.resume(
+                        db,
+                        resume_id,
+                        tick,
+                        overrides.get("iterations"),
+                        port=overrides.get("port"),
+                        pool=pool,
+                    )
+                    return campaign.summary(db, resume_id)
         learning_gain = overrides.pop("gain", None)
         cfg = load_config(config, overrides) if config else make_config(overrides)
         if learning_gain is not None:  # --gain is the gain of whichever law is chosen
             key = "ptype_gain" if cfg.law == "p-type" else "gain"
             cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
         campaign.check(cfg)  # before the store is opened: a refusal writes nothing
+        if cfg.backend == "serial":
+            serial_port.append(str(cfg.port))
         with pool_for(cfg.backend, workers, scheduler) as pool, Store(path) as db, display:
             cid = campaign.start(cfg, db, tick, pool=pool, created=started.append)
             return campaign.summary(db, cid)
 
     def job_naming_the_campaign() -> dict[str, Any]:
-        from graspilc.errors import HandError, StoreError
+        from graspilc.errors import HandError, PoolError, StoreError
 
         try:
             return job()
-        except (HandError, StoreError) as exc:  # resumable: say which campaign to resume
-            if resume_id is not None or not started:
+        except (HandError, PoolError, StoreError) as exc:  # resumable: say which to resume
+            if not started:
                 raise
             raise type(exc)(
                 f"{exc}\ncampaign {started[0]} keeps every grasp stored so far; "
-                f"`graspilc run --resume {started[0]} --store {path}` continues it"
+                f"{resume_line(started[0])} continues it"
             ) from None
 
     try:
@@ -175,8 +182,7 @@ def run(
     except KeyboardInterrupt:
         cid_text = str(started[0]) if started else "ID"
         err_console.print(
-            f"interrupted: the hand was released; continue with "
-            f"`graspilc run --resume {cid_text} --store {path}`"
+            f"interrupted: the hand was released; continue with {resume_line(cid_text)}"
             + ("" if started else f" (`graspilc runs list --store {path}` shows the id)"),
             highlight=False,
             soft_wrap=True,
