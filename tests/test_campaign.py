@@ -260,8 +260,9 @@ class FaultOnce:
 
 def test_a_damaged_grasp_is_stored_as_failed_and_never_learned_from(tmp_path):
     cfg = make_config({"backend": "lti", "objects": ["spool"], "runs": 1, "iterations": 3})
-    # The identification grasp resets the hand twice; trial 4 is learning iteration 1.
-    factory = lambda c, o: FaultOnce(campaign.make_hand(c, o), bad_trial=4)  # noqa: E731
+    # The identification experiment (two grasps) resets the hand four times; trial 6 is
+    # learning iteration 1.
+    factory = lambda c, o: FaultOnce(campaign.make_hand(c, o), bad_trial=6)  # noqa: E731
     with Store(tmp_path / "s.sqlite") as db:
         cid = db.create_campaign(cfg.model_dump(), seed=cfg.seed)
         campaign.execute(db, cid, cfg, hand_factory=factory)

@@ -69,3 +69,35 @@ def test_run_trial_refuses_a_controller_at_another_period(paper_design):
     C = make_tf([0.1], [1, -1], 0.01)
     with pytest.raises(DataError, match="controllers at the hand's period 0.0568 s"):
         loop.run_trial(hand, [0], [C], np.full(10, 5.0))
+
+
+def test_identification_input_rises_then_swings_within_the_force_band(paper_design):
+    """The experiment on the paper's plant (3.82 N/deg): a rise of many steps, then steps up
+    and down between half the cap and the cap; the output-error model recovers the plant."""
+    from graspilc.sysid import fit_oe_delay
+
+    gains, poles = [], []
+    for seed in range(4):
+        hand = LtiHand(paper_design.P, seed=seed, noise_std_n=0.15, servo_resolution_deg=0.1)
+        u, y, _ = loop.identification_grasp(hand, [0], seed, n_samples=150, max_force_n=12.0)
+        moves = np.diff(u[0])
+        assert np.count_nonzero(moves > 0) >= 12 and np.count_nonzero(moves < 0) >= 6
+        assert y[0].max() < 12.0 + 0.4 * 12.0  # one step above the cap at most
+        assert np.median(y[0][60:]) > 0.5 * 12.0 - 1.0  # the swing stays in the band
+        m = fit_oe_delay(u[0], y[0], dt=DT)[0]
+        gains.append(m.dc_gain)
+        poles.append(np.sort_complex(np.roots(m.den[:3])))
+    true = np.sort_complex(np.roots(paper_design.P.den[0][0]))
+    assert_allclose(gains, 3.8197, rtol=0.05)
+    assert np.max(np.abs(np.array(poles) - true)) < 0.08
+
+
+def test_next_level_steps_from_the_force_seen():
+    rng = np.random.default_rng(0)
+    assert loop.next_level(0.0, 0.1, 0.2, 12.0, True, rng) == (loop.STEP_MAX_DEG, True)
+    level, rising = loop.next_level(1.0, 4.0, 0.0, 12.0, True, rng)  # 4 N/deg, 8 N to go
+    assert rising and loop.STEP_MIN_DEG <= level - 1.0 <= 0.75
+    level, rising = loop.next_level(3.0, 11.9, 0.0, 12.0, True, rng)  # at the cap: swings
+    assert not rising and level < 3.0  # up would leave the band
+    level, _ = loop.next_level(1.5, 6.1, 0.0, 12.0, False, rng)  # at the band's bottom
+    assert level > 1.5

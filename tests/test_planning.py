@@ -27,3 +27,63 @@ def test_the_advice_of_a_failed_design_works_and_the_target_has_the_plants_delay
     assert isinstance(law, ilc.NormOptimalLaw)
     e = np.ones(optimal.samples)
     assert np.linalg.norm(law.update(np.zeros_like(e), e)) > 0
+
+
+def test_a_refused_finger_is_identified_again_on_resume_and_learns(tmp_path, monkeypatch):
+    """Every attempt fails the fit the design needs: the finger is refused after
+    IDENT_ATTEMPTS experiments, each reason named; a resume identifies it again."""
+    import pytest
+
+    from graspilc import campaign
+    from graspilc.errors import DesignError
+    from graspilc.store import Store
+
+    cfg = make_config({"backend": "lti", "objects": ["spool"], "runs": 1, "iterations": 1})
+    resets = []
+
+    def counting(c, o):
+        hand = campaign.make_hand(c, o)
+        reset = hand.reset
+        hand.reset = lambda seed=None: resets.append(seed) or reset(seed)  # type: ignore
+        return hand
+
+    monkeypatch.setattr(planning, "MIN_FIT_PERCENT", 99.9)  # no real fit is that good
+    with Store(tmp_path / "s.sqlite") as db:
+        cid = db.create_campaign(cfg.model_dump(), seed=cfg.seed)
+        with pytest.raises(DesignError, match="no finger could learn") as err:
+            campaign.execute(db, cid, cfg, hand_factory=counting)
+        message = str(err.value)
+        for attempt in (1, 2, 3):
+            assert f"attempt {attempt}: fit: the model explains a fresh grasp only" in message
+        assert "3 identification experiments give no model" in message
+        assert len(resets) == 2 * (planning.IDENT_ATTEMPTS + 1)  # approach + steps, per grasp
+        (run,) = db.runs(cid)
+        assert run.stop_reason is not None and run.stop_reason.startswith(planning.REFUSED)
+        monkeypatch.setattr(planning, "MIN_FIT_PERCENT", 20.0)
+        resets.clear()
+        campaign.execute(db, cid, cfg, hand_factory=counting)
+        assert len(resets) == 2 * 2 + 2  # one attempt (two grasps), then two learning grasps
+        (run,) = db.runs(cid)
+        assert run.stop_reason is None
+        model = db.model(cid, "spool", "thumb")
+        assert model is not None and model.fit["simulation"] > 90.0
+        assert len(db.iterations(cid)[("spool", "thumb")][0]) == 2
+
+
+def test_the_model_a_campaign_designs_from_is_the_plants(tmp_path):
+    """The lti hand is the paper's plant behind the FSR path: the identification experiment
+    finds its DC gain (3.82 N/deg) within 5 %, validated on a grasp it was not fitted on."""
+    from graspilc import campaign
+    from graspilc.hands.base import FINGERS
+    from graspilc.lti import make_tf
+
+    cfg = make_config({"backend": "lti", "objects": ["spool"], "noise_n": 0.15})
+    hand = campaign.make_hand(cfg, "spool")
+    gains = []
+    for seed in range(3):
+        (m,) = planning.identify(hand, [FINGERS.index("thumb")], cfg, seed, np.array([10.0]))
+        assert not isinstance(m, str)
+        assert m.fit["simulation"] > 80.0 and m.fit["estimation"] > 80.0  # 0.15 N of noise
+        tf = make_tf(m.num, m.den, m.dt)
+        gains.append(float(np.real(tf(1.0))))
+    np.testing.assert_allclose(gains, 3.8197, rtol=0.05)

@@ -4,7 +4,17 @@ import scipy.signal
 from numpy.testing import assert_allclose
 
 from graspilc.errors import DataError, IdentificationError
-from graspilc.sysid import ArxModel, fit_arx, fit_arx_delay, load_csv, trim_to_contact
+from graspilc.sysid import (
+    ArxModel,
+    fit_arx,
+    fit_arx_delay,
+    fit_oe,
+    fit_oe_delay,
+    load_csv,
+    model_problems,
+    trim_to_contact,
+    validation_fit_percent,
+)
 
 DT = 0.0568
 TRUE_A = np.array([-1.2, 0.5])  # poles 0.6 ± 0.37j: a stable, underdamped force response
@@ -153,3 +163,81 @@ def test_delays_below_one_sample_are_refused():
     u, y = arx_data(200, 0.01)
     with pytest.raises(IdentificationError, match="delays of 1 sample or more"):
         fit_arx_delay(u, y, delays=range(0, 2))
+
+
+PAPER_A = np.array([1.0, -0.9748, 0.3442])
+PAPER_B = np.array([0.7902, 0.6208])
+PAPER_DC = PAPER_B.sum() / PAPER_A.sum()  # 3.82 N/deg
+
+
+def contact_log(seed: int, offset_n: float = 1.5, noise_n: float = 0.15):
+    """The paper's plant behind a rise and steps up and down, a contact offset and noise."""
+    rng = np.random.default_rng(seed)
+    levels, level = [], 0.0
+    while len(levels) < 150:
+        if len(levels) < 40:
+            level = min(level + rng.uniform(0.4, 0.8), 3.1)
+        else:
+            level = float(np.clip(level + rng.choice([-1, 1]) * rng.uniform(0.3, 0.8), 1.5, 3.1))
+        levels += [level] * int(rng.integers(3, 8))
+    u = np.array(levels[:150])
+    y = scipy.signal.lfilter(np.concatenate([[0.0], PAPER_B]), PAPER_A, u) + offset_n
+    return u, y + rng.normal(0.0, noise_n, u.size)
+
+
+def pole_error(model) -> float:
+    got = np.sort_complex(np.roots(model.den[: model.na + 1]))
+    return float(np.max(np.abs(got - np.sort_complex(np.roots(PAPER_A)))))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_output_error_fit_is_unbiased_by_a_contact_offset_and_sensor_noise(seed):
+    """1.5 N offset, 0.15 N noise on the reading: the paper's RLS is 10-20 % high in gain,
+    the output-error fit within 5 % and its poles within 0.05."""
+    u, y = contact_log(seed)
+    rls = fit_arx(u, y, 2, 2, 1, DT, method="rls")
+    assert rls.dc_gain / PAPER_DC - 1 > 0.08
+    oe = fit_oe(u, y, 2, 2, 1, DT)
+    assert_allclose(oe.dc_gain, PAPER_DC, rtol=0.05)
+    assert pole_error(oe) < 0.05
+    assert_allclose(oe.offset_n, 1.5, atol=0.15)
+    picked, fits, problems = fit_oe_delay(u, y, dt=DT)
+    assert picked.nk == 1 and not problems[1]
+    u2, y2 = contact_log(seed + 100, offset_n=0.7)  # another grasp, another offset
+    true = ArxModel(2, 2, 1, DT, np.concatenate([PAPER_A[1:], PAPER_B]))
+    limit = validation_fit_percent(true, u2, y2)  # what the noise leaves of a perfect model
+    assert validation_fit_percent(oe, u2, y2) > limit - 1.0
+    assert validation_fit_percent(rls, u2, y2) < validation_fit_percent(oe, u2, y2)
+
+
+def test_output_error_covariance_matches_the_spread_over_seeds():
+    thetas, stds = [], []
+    for seed in range(12):
+        m = fit_oe(*contact_log(seed), 2, 2, 1, DT)
+        thetas.append(m.theta)
+        stds.append(np.sqrt(np.diag(m.covariance)))
+    spread, predicted = np.std(thetas, axis=0), np.median(stds, axis=0)
+    assert_allclose(spread, predicted, rtol=0.6)  # 12 seeds: the spread is itself +-20 %
+
+
+def test_model_problems_are_named_in_plain_words():
+    dt = DT
+    unstable = ArxModel(2, 2, 1, dt, np.array([-2.1, 1.15, 0.5, 0.2]))
+    assert model_problems(unstable, 8.0)[0].startswith("unstable: a pole at 1.")
+    wrong_way = ArxModel(2, 2, 1, dt, np.array([-0.9748, 0.3442, -0.1, 1.5]))  # zero at 15
+    assert any("sign-inconsistent delay" in p for p in model_problems(wrong_way, 8.0))
+    falling = ArxModel(2, 2, 1, dt, np.array([-0.9748, 0.3442, -0.79, -0.62]))
+    assert any(p.startswith("sign: the DC gain is -3.82") for p in model_problems(falling, 8.0))
+    cancelled = ArxModel(2, 2, 1, dt, np.array([-1.3, 0.36, 0.5, -0.44]))  # poles .9, .4; zero .88
+    assert any("nearly cancel" in p for p in model_problems(cancelled, 8.0))
+    slow = ArxModel(2, 2, 1, dt, np.array([-1.39, 0.3960, 0.5, 0.2]))  # pole 0.99: tau 5.6 s
+    assert any("time constant of 5.6" in p for p in model_problems(slow, 8.0))
+    paper = ArxModel(2, 2, 1, dt, np.concatenate([PAPER_A[1:], PAPER_B]))
+    assert model_problems(paper, 8.0) == []
+
+
+def test_a_delay_whose_model_the_data_cannot_support_is_refused_by_name():
+    u, y = contact_log(0)
+    y = 12.0 - y  # the force falls as the servo closes: a finger slipping off
+    with pytest.raises(IdentificationError, match=r"delay 1: sign: the DC gain is -3\.\d"):
+        fit_oe_delay(u, y, dt=DT)

@@ -44,7 +44,13 @@ __all__ = [
     "approach",
     "open_loop_trial",
     "run_trial",
-    "identification_command",
+    "STEP_MIN_DEG",
+    "STEP_MAX_DEG",
+    "HOLD_SAMPLES",
+    "RISE_FRACTION",
+    "BAND",
+    "SWING_FRACTION",
+    "next_level",
     "identification_grasp",
 ]
 
@@ -327,27 +333,63 @@ def _run(
 
 
 STEP_MIN_DEG, STEP_MAX_DEG = 0.3, 1.0
-"""Range of the identification staircase's random steps (degrees): most steps clear a
-hobby servo's dead band (0.45 degrees for the thumb's, 0.9 for the 9 g fingers')."""
+"""Range of the identification staircase's steps (degrees): most steps clear a hobby
+servo's dead band (0.45 degrees for the thumb's, 0.9 for the 9 g fingers')."""
+HOLD_SAMPLES = (3, 7)
+"""Shortest and longest hold of a staircase step (samples, drawn uniformly): about one
+to three time constants of the paper's plant, long enough to see each step settle."""
+RISE_FRACTION = 0.35
+"""The staircase rises to the force cap over at most this fraction of its samples; the
+rest steps up and down around the operating range (:func:`next_level`)."""
+BAND = (0.5, 1.0)
+"""After the rise the force is kept between these fractions of the cap: the range the
+learning holds (the cap is 1.2 times the reference)."""
+SWING_FRACTION = 0.25
+"""Size of an up-and-down step after the rise, as a fraction of the cap (force)."""
 
 
-def identification_command(
-    n_samples: int, rng: np.random.Generator, max_deg: float = 10.0
-) -> Array:
-    """Rising staircase relative to contact (degrees): the paper's closing grasp.
+def next_level(
+    level_deg: float,
+    force_n: float,
+    threshold_n: float,
+    cap_n: float,
+    rising: bool,
+    rng: np.random.Generator,
+) -> tuple[float, bool]:
+    """The next level of the identification input (degrees past contact).
 
-    Random steps of STEP_MIN_DEG to STEP_MAX_DEG held 3-7 samples, capped at ``max_deg`` (the
-    identification grasp also stops each finger at a force cap, so a weak finger may
-    go further past contact than a strong one). Only rising: friction between pad and
-    object makes the force hysteretic, so steps down barely unload the finger and a
-    linear model cannot fit them.
+    Two phases. While ``rising``, a step up sized from the force so far: the gain seen
+    (``(force_n - threshold_n) / level_deg``) turns a quarter of the force left to the cap
+    into degrees, within :data:`STEP_MIN_DEG` to :data:`STEP_MAX_DEG` (the largest before
+    any force has risen). The rise ends when the next step would pass the cap. Then steps
+    of random sign and size (0.5-1.5 times :data:`SWING_FRACTION` of the cap, in degrees
+    through the gain seen) keep the force within :data:`BAND` of the cap: a step that
+    would leave the band goes the other way. The up-and-down steps are what show the
+    plant's poles (a rising staircase alone identifies the DC gain well and the poles
+    poorly: on the paper's plant with 0.15 N of noise, pole errors up to 0.17 against 0.03).
+
+    Returns
+    -------
+    level_deg : float
+        The new level (degrees).
+    rising : bool
+        Whether the rise goes on.
     """
-    levels: list[float] = []
-    level = 0.0
-    while len(levels) < n_samples:
-        level = min(level + rng.uniform(STEP_MIN_DEG, STEP_MAX_DEG), max_deg)
-        levels += [level] * int(rng.integers(3, 8))
-    return np.array(levels[:n_samples])
+    factor = rng.uniform(0.5, 1.5)
+    rise = force_n - threshold_n
+    if level_deg <= 0.0 or rise <= 0.0:
+        return level_deg + STEP_MAX_DEG, True
+    gain = rise / level_deg  # N per degree seen so far
+    if rising:
+        step = float(np.clip(factor * 0.25 * (cap_n - force_n) / gain, STEP_MIN_DEG, STEP_MAX_DEG))
+        if force_n + step * gain < cap_n:
+            return level_deg + step, True
+    step = max(factor * SWING_FRACTION * cap_n / gain, STEP_MIN_DEG)
+    lo, hi = BAND[0] * cap_n, BAND[1] * cap_n
+    sign = 1.0 if rng.uniform() < 0.5 else -1.0
+    if not lo <= force_n + sign * step * gain <= hi:
+        sign = -sign
+    return max(level_deg + sign * step, 0.0), False
 
 
 def identification_grasp(
@@ -362,11 +404,15 @@ def identification_grasp(
 
     A slow approach (10 deg/s) finds each finger's contact position; then, from an open
     hand, a plain position command goes to 2 degrees short of contact, waits, and plays
-    :func:`identification_command` relative to contact. Each finger's log is kept from
-    its first sample above ``threshold_n`` on (:func:`graspilc.sysid.trim_to_contact`),
-    cut to the shortest so that the arrays stack. A finger whose force passes
-    ``max_force_n`` holds its position from then on, so a stiffer plant than expected
-    never drives the sensor into saturation or the board into its force reflex.
+    steps relative to contact, held 3-7 samples (:data:`HOLD_SAMPLES`), each chosen by
+    :func:`next_level` from the force so far: a staircase rising from contact towards
+    ``max_force_n`` (the paper's closing grasp), then steps up and down that keep the force
+    between half the cap and the cap, the range the learning holds. A finger whose force
+    passes ``max_force_n`` steps down at once, so a stiffer plant than expected never
+    drives the sensor into saturation or the board into its force reflex. Each finger's
+    log is kept from its first sample
+    above ``threshold_n`` on (:func:`graspilc.sysid.trim_to_contact`), cut to the
+    shortest so that the arrays stack.
 
     Returns
     -------
@@ -385,20 +431,37 @@ def identification_grasp(
         raise HandError(f"the hand reported {touched.faults.names} during identification")
     start = contact - 2.0
     lead = np.linspace(hand.limits.open_deg, start, 8)
-    stair = identification_command(n_samples, np.random.default_rng(seed))
+    n_lead = lead.shape[0] + 10
     plan = np.concatenate(
-        [lead.T, np.repeat(start[:, None], 10, axis=1), contact[:, None] + stair[None, :]], axis=1
+        [lead.T, np.repeat(start[:, None], 10, axis=1), np.repeat(contact[:, None], n_samples, 1)],
+        axis=1,
     )
+    rng = np.random.default_rng(seed)
     reading = hand.reset(seed)
     command = np.full(hand.n_fingers, hand.limits.open_deg)
     force = np.empty(plan.shape)
     cap = np.broadcast_to(np.asarray(max_force_n, dtype=float), idx.shape)
+    level = np.zeros(idx.size)
+    hold = np.zeros(idx.size, dtype=int)
+    rising = np.ones(idx.size, dtype=bool)
+    lo, hi = HOLD_SAMPLES
     for k in range(plan.shape[1]):
         force[:, k] = reading.force_n[idx]
         if reading.faults:
             raise HandError(f"the hand reported {reading.faults.names} during identification")
-        for i in np.flatnonzero(force[:, k] > cap):
-            plan[i, k:] = plan[i, k - 1]
+        j = k - n_lead  # sample of the staircase
+        for i in range(idx.size):
+            if j < 0:
+                continue
+            over = force[i, k] > cap[i]  # never held above the cap: step down at once
+            if hold[i] == 0 or over:
+                keep_rising = rising[i] and not over and j < RISE_FRACTION * n_samples
+                level[i], rising[i] = next_level(
+                    level[i], force[i, k], threshold_n, cap[i], bool(keep_rising), rng
+                )
+                hold[i] = int(rng.integers(lo, hi + 1))
+            hold[i] -= 1
+            plan[i, k:] = contact[i] + level[i]
         command[idx] = plan[:, k]
         reading = hand.step(command)
     if reading.faults:

@@ -12,6 +12,7 @@ same laws; the result is an :class:`ObjectPlan`.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +34,7 @@ from graspilc.store.records import DesignRecord, ModelRecord
 __all__ = [
     "IDENT_SAMPLES",
     "MIN_FIT_PERCENT",
+    "IDENT_ATTEMPTS",
     "WARN_FIT_PERCENT",
     "MAX_FAILED_IN_A_ROW",
     "IDENTIFICATION_KEY",
@@ -59,7 +61,11 @@ IDENT_SAMPLES = 150
 """Samples of the identification staircase: enough for a weak finger to reach its force
 cap (about 10 degrees past contact), while a strong one holds at its cap."""
 MIN_FIT_PERCENT = 20.0
-"""An identified model whose simulation fit is below this is refused, not designed for."""
+"""An identified model whose simulation fit on a fresh grasp is below this is not
+designed for."""
+IDENT_ATTEMPTS = 3
+"""Identification experiments (each a new grasp validating the model of the one before)
+before a finger is refused for an object."""
 WARN_FIT_PERCENT = 50.0
 """A model whose simulation fit is below this is designed for, with a warning."""
 MAX_FAILED_IN_A_ROW = 3
@@ -79,22 +85,13 @@ def reference_n(config: CampaignConfig, object_name: str, finger: str) -> float:
     return object_spec(object_name).reference_n(finger)
 
 
-def identify(
+def _grasp(
     hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
-) -> list[ModelRecord | str]:
-    """One identification grasp; an ARX(2, 2, nk) model per finger by RLS, with its log.
-
-    The staircase stops rising at 1.2 times the reference, so the model is fitted
-    around the force the grasps will hold. The input delay nk is identified, not assumed
-    (:func:`graspilc.sysid.fit_arx_delay`, 1 to 3 samples by simulation fit): a simulated
-    hand stepped directly has one sample, a real board two (it reads its FSRs before a
-    tick's command acts). The fit of every delay tried is kept as ``simulation_nk<d>``.
-    A finger whose log identifies no model (its servo never moved, its force never
-    changed) gets the reason instead of a model.
-    """
+) -> tuple[Array, Array, Array]:
+    """One identification grasp; a damaged one is repeated, like a damaged learning grasp."""
     for attempt in range(MAX_FAILED_IN_A_ROW):
-        try:  # a damaged identification grasp is repeated, like a damaged learning grasp
-            u, y, contact = loop.identification_grasp(
+        try:
+            return loop.identification_grasp(
                 hand,
                 fingers,
                 trial_seed(seed, attempt),
@@ -102,22 +99,79 @@ def identify(
                 threshold_n=config.contact_threshold_n,
                 max_force_n=np.minimum(1.2 * reference_n, 0.9 * hand.limits.force_limit_n),
             )
-            break
         except HandError:
             if attempt == MAX_FAILED_IN_A_ROW - 1:
                 raise
+    raise AssertionError("unreachable")
+
+
+def _candidate(
+    u: Array, y: Array, u_val: Array, y_val: Array, dt: float
+) -> tuple[sysid.ArxModel, dict[str, float]] | str:
+    """The output-error model of one estimation log, with its fits, or what is wrong."""
+    try:
+        m, by_delay, _ = sysid.fit_oe_delay(u, y, 2, 2, dt=dt)
+    except IdentificationError as exc:
+        return str(exc)
+    fit = {
+        "simulation": sysid.validation_fit_percent(m, u_val, y_val),
+        "estimation": m.fit_percent(u, y, "simulation"),
+        "one_step": m.fit_percent(u, y, "one_step"),
+    }
+    fit |= {f"simulation_nk{nk}": f for nk, f in by_delay.items()}
+    if not fit["simulation"] >= MIN_FIT_PERCENT:
+        return (
+            f"fit: the model explains a fresh grasp only {fit['simulation']:.0f} % "
+            f"(< {MIN_FIT_PERCENT:.0f} %, the least a design needs): the force did not follow "
+            "the servo the same way twice"
+        )
+    return m, fit
+
+
+def identify(
+    hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
+) -> list[ModelRecord | str]:
+    """The identification experiment: an output-error ARX(2, 2, nk) model per finger,
+    validated on a grasp it was not fitted on, with its log.
+
+    Attempt ``a`` fits each finger's model on grasp ``a`` (:func:`graspilc.sysid.fit_oe_delay`:
+    offset and initial state estimated, the input delay nk chosen from 1 to 3 samples by
+    fit, models the data do not support refitted or passed over) and validates it on grasp
+    ``a + 1`` (:func:`graspilc.sysid.validation_fit_percent`), which is stored as the fit
+    ``simulation``; ``estimation`` and ``one_step`` are on the estimation grasp, and
+    ``simulation_nk<d>`` the fit of every delay tried. A finger whose model has a problem
+    (:func:`graspilc.sysid.model_problems`, a validation fit below
+    :data:`MIN_FIT_PERCENT`) is identified again with the next grasp, up to
+    :data:`IDENT_ATTEMPTS` attempts; each finger keeps its best validated model, or gets
+    the problems of every attempt as its reason.
+    """
+    grasps = [_grasp(hand, fingers, config, trial_seed(seed, 0), reference_n)]
+    best: list[tuple[sysid.ArxModel, dict[str, float], int] | None] = [None] * len(fingers)
+    why: list[list[str]] = [[] for _ in fingers]
+    for attempt in range(IDENT_ATTEMPTS):
+        if all(b is not None for b in best):
+            break
+        grasps.append(_grasp(hand, fingers, config, trial_seed(seed, attempt + 1), reference_n))
+        (u, y, _), (u_val, y_val, _) = grasps[attempt], grasps[attempt + 1]
+        for i in range(len(fingers)):
+            if best[i] is not None:
+                continue
+            found = _candidate(u[i], y[i], u_val[i], y_val[i], hand.period_s)
+            if isinstance(found, str):
+                why[i].append(f"attempt {attempt + 1}: {found}")
+            else:
+                best[i] = (*found, attempt)
     records: list[ModelRecord | str] = []
-    for i in range(len(fingers)):
-        try:
-            m, by_delay = sysid.fit_arx_delay(u[i], y[i], 2, 2, dt=hand.period_s, method="rls")
-        except IdentificationError as exc:
+    for i, b in enumerate(best):
+        if b is None:
             records.append(
-                f"its identification grasp gives no model ({exc}); leave the finger out "
-                "of --fingers, or give it a --reference-n its staircase can rise to"
+                f"{IDENT_ATTEMPTS} identification experiments give no model a design can use "
+                f"({'; '.join(why[i])}); leave the finger out of --fingers, or give it a "
+                "--reference-n its staircase can rise to"
             )
             continue
-        fit = {mode: m.fit_percent(u[i], y[i], mode) for mode in ("simulation", "one_step")}
-        fit |= {f"simulation_nk{nk}": f for nk, f in by_delay.items()}
+        m, fit, attempt = b
+        u, y, contact = grasps[attempt]
         records.append(ModelRecord(m.num, m.den, m.dt, m.theta, fit, u[i], y[i], contact[i]))
     return records
 
@@ -175,10 +229,12 @@ def learning_design(
     if config.law != "paper":
         return None
 
-    # the campaign's ARX(2, 2, nk): nk is the plant's relative degree
-    unc, sigma = tuning.fit_uncertainty(
-        model.u, model.y, model.theta, 2, relative_degree(d.P), d.dt, d.T
-    )
+    # the campaign's ARX(2, 2, nk): nk is the plant's relative degree; the residual is
+    # taken without the log's force offset, which is no noise
+    nk = relative_degree(d.P)
+    arx = sysid.ArxModel(2, model.theta.size - 2, nk, d.dt, model.theta)
+    offset = sysid.estimated_offset(arx, model.u, model.y)
+    unc, sigma = tuning.fit_uncertainty(model.u, model.y - offset, model.theta, 2, nk, d.dt, d.T)
     ld = tuning.design_learning(
         d.P,
         d.C,
@@ -266,28 +322,29 @@ def plan_object(
 
     ``stored`` has each configured finger's stored model (None if not identified yet),
     ``designed`` whether its design is stored, ``reasons`` its runs' stored stop reason;
-    what is new goes to ``sink``. Fingers that cannot learn on the object (no model, a
-    poor fit, no design) are refused: the refusals go with the models, in one
-    transaction, as the stop reason of each of the finger's runs, and a resume refuses
-    the same fingers.
+    what is new goes to ``sink``. Fingers that cannot learn on the object (no model
+    passes :func:`identify`'s checks, no design) are refused: the refusals go with the
+    models, in one transaction, as the stop reason of each of the finger's runs. A resume
+    identifies a finger refused for want of a model again (with new grasps: their seed
+    comes from the stored refusal) and, if it now gets a model, learns with it; a finger
+    refused for its design is refused again, as its stored model gives the same design.
     """
-    fresh = all(m is None for m in stored.values())
+    models = {f: m for f, m in stored.items() if m is not None}
+    missing = [f for f in config.fingers if f not in models]
     refused: dict[str, str] = {}
-    if fresh:
-        seed = trial_seed(config.seed, object_key(obj), IDENTIFICATION_KEY)
-        refs = np.array([reference_n(config, obj, f) for f in config.fingers])
-        found = identify(hand, [FINGERS.index(f) for f in config.fingers], config, seed, refs)
-        models: dict[str, ModelRecord] = {}
-        for f, m in zip(config.fingers, found, strict=True):
+    if missing:  # never identified, or refused before: a resume tries again
+        retry = "".join(reasons.get(f, "") for f in missing)  # new grasps after a refusal
+        keys = (IDENTIFICATION_KEY,) + ((zlib.crc32(retry.encode()),) if retry else ())
+        seed = trial_seed(config.seed, object_key(obj), *keys)
+        refs = np.array([reference_n(config, obj, f) for f in missing])
+        found = identify(hand, [FINGERS.index(f) for f in missing], config, seed, refs)
+        new: dict[str, ModelRecord] = {}
+        for f, m in zip(missing, found, strict=True):
             if isinstance(m, str):
                 refused[f] = f"{obj}, {f}: {m}"
             else:
-                models[f] = m
-    else:
-        models = {f: m for f, m in stored.items() if m is not None}
-        for f in config.fingers:
-            if f not in models:
-                refused[f] = reasons.get(f, "").removeprefix(REFUSED)
+                new[f] = m
+        models |= new
     designs = {}
     for f, m in models.items():
         d = design_finger(obj, f, m, config)
@@ -295,9 +352,9 @@ def plan_object(
             refused[f] = d
         else:
             designs[f] = d
-    if fresh:
+    if missing:
         why = {f: REFUSED + refused[f] for f in config.fingers if f in refused}
-        sink.save_models(obj, models, why, config.runs)
+        sink.save_models(obj, new, why, config.runs)
     plans = []
     for f, d in designs.items():
         # deterministic from the stored model, so a resume designs the same law again

@@ -8,6 +8,16 @@ fingertip force y (N)::
 so that ``P(z) = z^-nk (b1 + b2 z^-1 + ...) / (1 + a1 z^-1 + ...)``; ARX(2, 2, 1) is the
 paper's ``(b1 z + b2)/(z² + a1 z + a2)``. The parameter vector is
 ``theta = [a1 .. a_na, b1 .. b_nb]``.
+
+Two estimators. :func:`fit_arx` is the paper's: least squares (recursive or batch) on the
+one-step prediction. It is biased when the noise is on the measured force rather than in
+the equation, and when the force has an offset (the servo signal is taken relative to
+where the force passed the contact threshold, not to where force would be zero): on the
+paper's plant with a 1.5 N offset and 0.15 N of sensor noise its DC gain comes out
+10-20 % high and its poles slower. :func:`fit_oe` is the output-error fit (MATLAB's
+``oe``): it minimizes the error of the *simulated* response, with the offset and the
+initial state as parameters of their own, which is the maximum-likelihood fit for white
+noise on the force reading and unbiased under an offset. The campaign designs from it.
 """
 
 from __future__ import annotations
@@ -21,6 +31,8 @@ from typing import Literal
 import control
 import numpy as np
 import numpy.typing as npt
+import scipy.optimize
+import scipy.signal
 
 from graspilc.errors import DataError, IdentificationError
 from graspilc.lti import make_tf
@@ -36,6 +48,13 @@ __all__ = [
     "regressors",
     "RecursiveLeastSquares",
     "fit_arx",
+    "fit_oe",
+    "validation_fit_percent",
+    "estimated_offset",
+    "CANCEL_DISTANCE",
+    "SLOW_POLE_FRACTION",
+    "model_problems",
+    "fit_oe_delay",
     "DELAY_SETTLE_SAMPLES",
     "DELAY_LEAD_FRACTION",
     "delay_fit_percent",
@@ -67,9 +86,13 @@ class ArxModel:
     theta : ndarray
         ``[a1 .. a_na, b1 .. b_nb]``.
     method : str
-        ``"rls"`` or ``"batch"``.
+        ``"rls"``, ``"batch"`` or ``"oe"``.
     history : ndarray, shape (n_updates, na + nb)
         Parameter vector after each RLS update (one row for batch least squares).
+    offset_n : float
+        Constant force on the output, ``y = P u + offset_n`` (N); 0 for plain ARX.
+    covariance : ndarray, shape (na + nb, na + nb)
+        Covariance of ``theta`` (empty when the estimator gives none).
     """
 
     na: int
@@ -79,6 +102,13 @@ class ArxModel:
     theta: Array
     method: str = "batch"
     history: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    offset_n: float = 0.0
+    covariance: Array = field(default_factory=lambda: np.zeros((0, 0)))
+
+    @property
+    def dc_gain(self) -> float:
+        """Steady-state force per degree, ``P(1)`` (N/deg)."""
+        return float(self.num.sum() / self.den.sum())
 
     @property
     def lag(self) -> int:
@@ -104,7 +134,8 @@ class ArxModel:
         return make_tf(self.num, self.den, self.dt)
 
     def simulate(self, u: npt.ArrayLike, y: npt.ArrayLike) -> Array:
-        """Free-run output from the input, started from the first ``lag`` measured outputs."""
+        """Free-run output from the input, started from the first ``lag`` measured outputs,
+        plus the offset."""
         return _run(self, _as_signal(u, "u"), _as_signal(y, "y"), free=True)
 
     def predict(self, u: npt.ArrayLike, y: npt.ArrayLike) -> Array:
@@ -148,13 +179,15 @@ def _run(model: ArxModel, u: Array, y: Array, free: bool) -> Array:
     if u.size != y.size:
         raise DataError(f"expected u and y of equal length, found {u.size} and {y.size}")
     a, b = model.theta[: model.na], model.theta[model.na :]
+    # A y = B u + A(1) c for y = B/A u + c: the offset enters the recursion as a constant
+    const = model.offset_n * (1.0 + a.sum())
     out = y.astype(float).copy()
     src = out if free else y
     for k in range(model.lag, y.size):
         past_y = src[k - model.na : k][::-1] if model.na else np.zeros(0)
         lo = k - model.nk - model.nb + 1
         past_u = u[lo : k - model.nk + 1][::-1]
-        out[k] = -a @ past_y + b @ past_u
+        out[k] = -a @ past_y + b @ past_u + const
     return out
 
 
@@ -261,6 +294,347 @@ def fit_arx(
     rls = RecursiveLeastSquares(na + nb, forgetting, initial_covariance)
     history = np.array([rls.update(row, t).copy() for row, t in zip(phi, target, strict=True)])
     return ArxModel(na, nb, nk, dt, rls.theta.copy(), "rls", history)
+
+
+OE_STARTS = (0.3, 0.6, 0.85)
+"""Double real poles the output-error search starts from, besides the ARX estimate: the
+simulated error is not convex in the poles, so one start can end in a local minimum."""
+
+
+def _step_up(k: Array) -> Array:
+    """Monic polynomial ``[1, a1 .. a_n]`` from reflection coefficients (all |k| < 1 is
+    exactly the stable set, so a search over ``k = tanh(p)`` never leaves it)."""
+    a = np.ones(1)
+    for ki in k:
+        a = np.append(a, 0.0)
+        a = a + ki * a[::-1]
+    return a
+
+
+def _step_down(a: Array) -> Array:
+    """Reflection coefficients of a monic polynomial (inverse of :func:`_step_up`)."""
+    a = np.asarray(a, dtype=float).copy()
+    k = np.zeros(a.size - 1)
+    for m in range(a.size - 1, 0, -1):
+        k[m - 1] = a[m]
+        if abs(k[m - 1]) >= 1.0:
+            raise IdentificationError("step-down of a polynomial with a root on or outside |z| = 1")
+        a = (a[:m] - k[m - 1] * a[m:0:-1]) / (1.0 - k[m - 1] ** 2)
+    return k
+
+
+def _stable(den: Array, radius: float = 0.98) -> Array:
+    """``den`` with every root outside ``radius`` moved inside it (reflected, then capped)."""
+    roots = np.roots(den) if den.size > 1 else np.zeros(0)
+    big = np.abs(roots) > radius
+    roots[big] = roots[big] / np.abs(roots[big]) ** 2
+    roots = np.where(np.abs(roots) > radius, roots / np.abs(roots) * radius, roots)
+    return np.real(np.poly(roots)) if roots.size else np.ones(1)
+
+
+def _oe_columns(u: Array, den: Array, nb: int, nk: int, lag: int) -> Array:
+    """Columns of the simulated response, linear in ``(b, initial state, offset)`` for
+    a fixed denominator: ``ŷ = [X | H | 1] β``.
+
+    ``X[:, j]`` is the response to ``b_{j+1}`` alone, ``H[:, i]`` the free response from
+    the i-th of the first ``lag`` samples (they are free parameters: the log starts
+    mid-motion, with a state the approach left), and the last column the offset.
+    """
+    n = u.size
+    cols = []
+    for j in range(nb):
+        v = np.zeros(n)
+        v[lag:] = u[lag - nk - j : n - nk - j]
+        cols.append(scipy.signal.lfilter([1.0], den, v))
+    for i in range(lag):
+        g = np.zeros(n)
+        g[:lag] = np.convolve(den, np.eye(lag)[i])[:lag]
+        cols.append(scipy.signal.lfilter([1.0], den, g))
+    cols.append(np.ones(n))
+    return np.column_stack(cols)
+
+
+def _oe_solve(u: Array, y: Array, den: Array, nb: int, nk: int, lag: int) -> tuple[Array, Array]:
+    cols = _oe_columns(u, den, nb, nk, lag)
+    beta = np.asarray(np.linalg.lstsq(cols, y, rcond=None)[0], dtype=float)
+    return beta, np.asarray(cols @ beta, dtype=float)
+
+
+def fit_oe(
+    u: npt.ArrayLike,
+    y: npt.ArrayLike,
+    na: int = 2,
+    nb: int = 2,
+    nk: int = 1,
+    dt: float = SAMPLE_PERIOD_S,
+) -> ArxModel:
+    """Output-error fit of ``y = z^-nk B/A u + offset``: least squares on the simulated
+    response, not the one-step prediction.
+
+    The parameters are the stable denominator (searched over its reflection coefficients,
+    so every model tried is stable), the numerator, the offset and the first ``lag``
+    samples of the simulated state; for a given denominator the rest enter linearly and
+    are solved exactly (separable least squares), so the search is over ``na`` numbers
+    only, started from the ARX-with-offset estimate and from :data:`OE_STARTS`.
+
+    Parameters
+    ----------
+    u : array_like
+        Servo position per sample (degrees, relative to contact).
+    y : array_like
+        Fingertip force per sample (N).
+    na, nb, nk : int
+        Model orders and input delay (samples, >= 1).
+    dt : float
+        Sample period (s).
+
+    Returns
+    -------
+    ArxModel
+        ``method="oe"``, with ``offset_n`` and the covariance of ``theta`` (from the
+        residual's variance and the Jacobian of the simulated response).
+    """
+    us, ys = _as_signal(u, "u"), _as_signal(y, "y")
+    arx = fit_arx(us, ys, na, nb, nk, dt, method="batch")  # checks the log and the orders
+    if nk < 1 or na < 1:
+        raise IdentificationError(f"expected na >= 1 and nk >= 1 for an OE fit, found {na}, {nk}")
+    lag = arx.lag
+    phi, target = regressors(us, ys, na, nb, nk)
+    with_offset = np.linalg.lstsq(np.column_stack([phi, np.ones(target.size)]), target, rcond=None)
+    starts = [_stable(np.concatenate([[1.0], with_offset[0][:na]]))]
+    starts += [np.real(np.poly(np.full(na, p))) for p in OE_STARTS]
+
+    def residual(p: Array) -> Array:
+        return ys - _oe_solve(us, ys, _step_up(np.tanh(p)), nb, nk, lag)[1]
+
+    best: scipy.optimize.OptimizeResult | None = None
+    for den0 in starts:
+        p0 = np.arctanh(np.clip(_step_down(den0), -0.999, 0.999))
+        r = scipy.optimize.least_squares(residual, p0, method="lm", xtol=1e-10, ftol=1e-12)
+        if best is None or r.cost < best.cost:
+            best = r
+    assert best is not None
+    den = _step_up(np.tanh(best.x))
+    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag)
+    theta = np.concatenate([den[1:], beta[:nb]])
+    offset = float(beta[-1])
+    # Jacobian of the simulated response in (a, b, initial state, offset): d ŷ / d a_i is
+    # the simulated output without offset, delayed i samples and filtered by -1/A (from
+    # sample lag on: the first lag samples are parameters of their own)
+    y0 = yhat - offset
+    jac_a = []
+    for i in range(1, na + 1):
+        w = np.zeros(ys.size)
+        w[lag:] = -y0[lag - i : ys.size - i]
+        jac_a.append(scipy.signal.lfilter([1.0], den, w))
+    jac = np.column_stack([*jac_a, _oe_columns(us, den, nb, nk, lag)])
+    resid = ys - yhat
+    dof = max(ys.size - jac.shape[1], 1)
+    cov = float(resid @ resid) / dof * np.linalg.pinv(jac.T @ jac)
+    return ArxModel(na, nb, nk, dt, theta, "oe", theta[None, :], offset, cov[: na + nb, : na + nb])
+
+
+def _free_response(model: ArxModel, u: Array, y: Array) -> tuple[Array, float]:
+    """Simulated response with the model's dynamics and the log's own offset and initial
+    state (least squares); also returns that offset (N)."""
+    if u.size != y.size:
+        raise DataError(f"expected u and y of equal length, found {u.size} and {y.size}")
+    lag, nb = model.lag, model.nb
+    if y.size <= 2 * lag + 2:
+        raise IdentificationError(f"a log needs more than {2 * lag + 2} samples, found {y.size}")
+    cols = _oe_columns(u, model.den[: model.na + 1], nb, model.nk, lag)
+    forced = cols[:, :nb] @ model.theta[model.na :]
+    free = cols[:, nb:]
+    beta = np.linalg.lstsq(free, y - forced, rcond=None)[0]
+    return forced + free @ beta, float(beta[-1])
+
+
+def estimated_offset(model: ArxModel, u: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """The force offset of a log under a model's dynamics (N), ``y = P u + offset``.
+
+    The least-squares offset with the log's own initial state; for the log an output-error
+    model was fitted on it is that model's ``offset_n``.
+    """
+    return _free_response(model, _as_signal(u, "u"), _as_signal(y, "y"))[1]
+
+
+def validation_fit_percent(model: ArxModel, u: npt.ArrayLike, y: npt.ArrayLike) -> float:
+    """Simulation fit (%) of a model on a log it was not fitted on.
+
+    The dynamics (``theta``) are the model's; the offset and the initial state are the
+    log's own (each grasp finds its contact a little differently and starts mid-motion),
+    fitted by least squares, three numbers for ARX(2, 2, 1). Scored after the first
+    ``lag`` samples, as :meth:`ArxModel.fit_percent`.
+    """
+    us, ys = _as_signal(u, "u"), _as_signal(y, "y")
+    yhat, _ = _free_response(model, us, ys)
+    lag = model.lag
+    spread = np.linalg.norm(ys[lag:] - ys[lag:].mean())
+    if spread == 0:
+        raise DataError("the measured force is constant; fit % is undefined")
+    return float(100.0 * (1.0 - np.linalg.norm(ys[lag:] - yhat[lag:]) / spread))
+
+
+CANCEL_DISTANCE = 0.1
+"""A pole and a zero of a second-order model closer than this nearly cancel: the data see
+only the small residue of that mode, so its pole is not supported (the model is refitted
+at first order)."""
+SLOW_POLE_FRACTION = 1.0 / 3.0
+"""A pole whose time constant is longer than this fraction of the log is not supported:
+the log never shows that mode settle."""
+
+
+def model_problems(model: ArxModel, duration_s: float) -> list[str]:
+    """What is wrong with an identified model, in plain words (empty: nothing).
+
+    Checks, by name: *unstable* (a pole on or outside the unit circle: a held servo would
+    give a force growing without bound); *sign* (the DC gain is not positive: the force
+    does not rise as the servo closes; or the first input coefficient has the other sign
+    than the DC gain, a *sign-inconsistent delay*: the model answers a step first the wrong
+    way, which a force on a closing finger does not); *unsupported* (a pole slower than
+    :data:`SLOW_POLE_FRACTION` of the log, or a pole and a zero within
+    :data:`CANCEL_DISTANCE` of each other: the data cannot support that mode).
+
+    Parameters
+    ----------
+    model : ArxModel
+        The model.
+    duration_s : float
+        Length of the log it was fitted on (s).
+    """
+    problems = []
+    num, den = model.num, model.den
+    common = min(_trailing_zeros(num), _trailing_zeros(den))  # z/z of a first-order model
+    num, den = num[: num.size - common], den[: den.size - common]
+    poles = np.roots(den) if den.size > 1 else np.zeros(0)
+    zeros = np.roots(num) if num.size > 1 else np.zeros(0)
+    delay = np.abs(poles) == 0.0  # z^-nk: poles at the origin are the delay, not a mode
+    poles = poles[~delay]
+    if poles.size and np.max(np.abs(poles)) >= 1.0:
+        worst = poles[np.argmax(np.abs(poles))]
+        return [
+            f"unstable: a pole at {_root_text(worst)} (|z| = {abs(worst):.3f} >= 1) says a held "
+            "servo gives a force that grows without bound; the log does not determine the "
+            "dynamics"
+        ]
+    gain = model.dc_gain
+    if not gain > 0:
+        problems.append(
+            f"sign: the DC gain is {gain:.3g} N/deg, not positive: the force does not rise as "
+            "the servo closes (a finger slipping off, or servo and sensor of different fingers)"
+        )
+    b1 = model.theta[model.na]
+    if gain > 0 and b1 < 0:
+        problems.append(
+            f"sign-inconsistent delay: with {model.nk} sample(s) of delay the first input "
+            f"coefficient is {b1:.3g}, against a DC gain of {gain:.3g} N/deg: the model answers "
+            "a step first the wrong way, the plant answers later"
+        )
+    tau = [-model.dt / np.log(abs(p)) for p in poles if 0 < abs(p) < 1]
+    if tau and max(tau) > SLOW_POLE_FRACTION * duration_s:
+        problems.append(
+            f"unsupported: a time constant of {max(tau):.2f} s, longer than a third of the "
+            f"{duration_s:.1f} s log, which never shows that mode settle"
+        )
+    for z in zeros:
+        near = poles[np.abs(poles - z) < CANCEL_DISTANCE] if poles.size else poles
+        if near.size:
+            problems.append(
+                f"unsupported: the pole at {_root_text(near[0])} and the zero at "
+                f"{_root_text(z)} nearly cancel; the data see only the small residue of that "
+                "mode"
+            )
+            break
+    return problems
+
+
+def _trailing_zeros(c: Array) -> int:
+    nz = np.flatnonzero(c)
+    return int(c.size - 1 - nz[-1]) if nz.size else 0
+
+
+def _root_text(r: complex) -> str:
+    r = complex(r)
+    return f"{r.real:.3f}" if abs(r.imag) < 1e-9 else f"{r.real:.3f}{r.imag:+.3f}j"
+
+
+def _reduced(model: ArxModel, u: Array, y: Array) -> ArxModel:
+    """First-order output-error fit, written as the same (na, nb) model (``a2 = b2 = 0``)."""
+    first = fit_oe(u, y, 1, 1, model.nk, model.dt)
+    theta = np.zeros(model.na + model.nb)
+    theta[0], theta[model.na] = first.theta
+    cov = np.zeros((theta.size, theta.size))
+    keep = [0, model.na]
+    cov[np.ix_(keep, keep)] = first.covariance
+    return ArxModel(
+        model.na, model.nb, model.nk, model.dt, theta, "oe", theta[None, :], first.offset_n, cov
+    )
+
+
+def fit_oe_delay(
+    u: npt.ArrayLike,
+    y: npt.ArrayLike,
+    na: int = 2,
+    nb: int = 2,
+    delays: range = range(1, 4),
+    dt: float = SAMPLE_PERIOD_S,
+) -> tuple[ArxModel, dict[int, float], dict[int, list[str]]]:
+    """Output-error model with the input delay chosen by its simulation fit.
+
+    Every delay is fitted by :func:`fit_oe`; a model whose pole and zero nearly cancel
+    or whose slow pole the log cannot show (*unsupported*, :func:`model_problems`) is
+    refitted at first order, which is what such data support. A delay whose model is
+    sign-inconsistent, unstable or unsupported even so is passed over; among the rest the
+    best simulation fit (from sample ``max lag``, the same for every delay) wins, a
+    shorter delay on a tie.
+
+    Returns
+    -------
+    model : ArxModel
+        The chosen model (``model.nk`` its delay).
+    fits : dict of int to float
+        Simulation fit (%) of every delay tried, on the log.
+    problems : dict of int to list of str
+        What :func:`model_problems` found with each delay's model (empty: none).
+
+    Raises
+    ------
+    IdentificationError
+        Every delay's model has a problem; the message lists them.
+    """
+    if not delays or min(delays) < 1:
+        raise IdentificationError(f"expected delays of 1 sample or more, found {list(delays)}")
+    us, ys = _as_signal(u, "u"), _as_signal(y, "y")
+    duration = us.size * dt
+    models: dict[int, ArxModel] = {}
+    problems: dict[int, list[str]] = {}
+    for nk in delays:
+        m = fit_oe(us, ys, na, nb, nk, dt)
+        found = model_problems(m, duration)
+        if na >= 2 and any(p.startswith("unsupported") for p in found):
+            m = _reduced(m, us, ys)
+            found = model_problems(m, duration)
+        models[nk], problems[nk] = m, found
+    start = max(m.lag for m in models.values())
+    fits = {nk: _fit_from(m, us, ys, start) for nk, m in models.items()}
+    good = {nk: f for nk, f in fits.items() if not problems[nk] and math.isfinite(f)}
+    if not good:
+        listed = "; ".join(f"delay {nk}: {', '.join(problems[nk])}" for nk in models)
+        raise IdentificationError(f"no input delay gives a model the data support ({listed})")
+    return models[max(good, key=lambda nk: (good[nk], -nk))], fits, problems
+
+
+def _fit_from(model: ArxModel, u: Array, y: Array, start: int) -> float:
+    """Simulation fit (%) from sample ``start``: the model's offset, its own initial state."""
+    cols = _oe_columns(u, model.den[: model.na + 1], model.nb, model.nk, model.lag)
+    nb = model.nb
+    forced = cols[:, :nb] @ model.theta[model.na :]
+    beta = np.linalg.lstsq(cols[:, nb:-1], y - forced - model.offset_n, rcond=None)[0]
+    yhat = forced + cols[:, nb:-1] @ beta + model.offset_n
+    spread = np.linalg.norm(y[start:] - y[start:].mean())
+    if spread == 0:
+        raise DataError("the measured force is constant; fit % is undefined")
+    return float(100.0 * (1.0 - np.linalg.norm(y[start:] - yhat[start:]) / spread))
 
 
 DELAY_SETTLE_SAMPLES = 12

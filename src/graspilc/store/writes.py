@@ -282,7 +282,10 @@ class Store(Closing, StoreQueries):
 
         A crash can then never leave some fingers' models stored without the others'.
         ``refused`` gives, by finger, why a finger cannot learn on this object; it is
-        stored in the same transaction as the stop reason of each of its ``runs`` runs.
+        stored in the same transaction as the stop reason of each of its ``runs`` runs,
+        replacing an earlier refusal (a resume identifies a refused finger again). A finger
+        given its model has never learned, so the stop reason of its runs (an earlier
+        refusal) is cleared.
         """
         rows = [
             {
@@ -312,7 +315,24 @@ class Store(Closing, StoreQueries):
             for run in range(runs)
         ]
         self._require_campaign(campaign_id)
-        self._insert_rows([("models", rows), ("runs", stops)])
+        cleared = [
+            (
+                "UPDATE runs SET stop_reason = NULL WHERE campaign_id = ? AND object = ? "
+                "AND finger = ?",
+                (campaign_id, object, finger),
+            )
+            for finger in models
+        ]
+        upserts = [
+            (
+                "INSERT INTO runs (campaign_id, object, finger, run, stop_reason) "
+                "VALUES (?, ?, ?, ?, ?) ON CONFLICT (campaign_id, object, finger, run) "
+                "DO UPDATE SET stop_reason = excluded.stop_reason",
+                tuple(v.values()),
+            )
+            for v in stops
+        ]
+        self._insert_rows([("models", rows)], cleared + upserts)
 
     def save_design(self, campaign_id: int, object: str, finger: str, design: DesignRecord) -> None:
         """Store the design of one object and finger (once per campaign)."""
@@ -335,8 +355,13 @@ class Store(Closing, StoreQueries):
             self._require_campaign(values["campaign_id"])
         self._insert_rows([(table, list(rows))])
 
-    def _insert_rows(self, tables: Sequence[tuple[str, Sequence[Mapping[str, Any]]]]) -> None:
-        """Insert rows into several tables in one transaction (all or none)."""
+    def _insert_rows(
+        self,
+        tables: Sequence[tuple[str, Sequence[Mapping[str, Any]]]],
+        then: Sequence[tuple[str, tuple[Any, ...]]] = (),
+    ) -> None:
+        """Insert rows into several tables, then run ``then``'s statements, in one
+        transaction (all or none)."""
         try:
             with self._conn:
                 for table, rows in tables:
@@ -347,6 +372,8 @@ class Store(Closing, StoreQueries):
                             f"INSERT INTO {table} ({columns}) VALUES ({marks})",
                             tuple(values.values()),
                         )
+                for sql, params in then:
+                    self._conn.execute(sql, params)
         except sqlite3.IntegrityError as exc:
             key = [
                 {k: v[k] for k in ("campaign_id", "object", "finger")}
