@@ -18,7 +18,7 @@ from graspilc.hands.mujoco import FSR_NOISE_STD_N, MujocoHand
 from graspilc.loop import identification_grasp as loop_identification_grasp
 from graspilc.objects import FINGERS, SAMPLE_PERIOD_S
 from graspilc.paper import PAPER_PLANT_DEN, PAPER_PLANT_NUM
-from graspilc.sysid import ArxModel, fit_arx
+from graspilc.sysid import ArxModel, fit_oe_delay, model_problems, validation_fit_percent
 
 __all__ = ["Calibration", "dc_gain_and_time_constant", "identification_grasp", "calibrate"]
 
@@ -47,6 +47,8 @@ class Calibration:
     fit_percent: float
     paper_dc_gain_n_per_deg: float
     paper_time_constant_s: float
+    problems: list[str]
+    """What :func:`graspilc.sysid.model_problems` finds with the model (empty: none)."""
 
 
 def dc_gain_and_time_constant(
@@ -89,9 +91,9 @@ def calibrate(
 ) -> Calibration:
     """Identify the simulated plant as the paper did and compare it with the paper's.
 
-    Fits ARX(2, 2, 1) by recursive least squares to one identification grasp (seed
-    ``seed``) and measures its simulation fit on a fresh one (seed ``seed + 1``, its
-    own input).
+    Fits ARX(2, 2, nk) by output error (:func:`graspilc.sysid.fit_oe_delay`, the
+    campaign's estimator) to one identification grasp (seed ``seed``) and measures its
+    simulation fit on a fresh one (seed ``seed + 1``, its own input, its own offset).
 
     Parameters
     ----------
@@ -103,11 +105,12 @@ def calibrate(
         Samples of the command after contact.
     """
     u, y = identification_grasp(object_name, finger, seed, n_samples)
-    model = fit_arx(u, y, na=2, nb=2, nk=1, dt=SAMPLE_PERIOD_S, method="rls")
+    model = fit_oe_delay(u, y, 2, 2, dt=SAMPLE_PERIOD_S)[0]
     u2, y2 = identification_grasp(object_name, finger, seed + 1, n_samples)
     gain, tau = dc_gain_and_time_constant(model.num, model.den, SAMPLE_PERIOD_S)
     p_gain, p_tau = dc_gain_and_time_constant(
         [float(v) for v in PAPER_PLANT_NUM], [float(v) for v in PAPER_PLANT_DEN], SAMPLE_PERIOD_S
     )
-    fit = model.fit_percent(u2, y2, mode="simulation")
-    return Calibration(model, gain, tau, fit, p_gain, p_tau)
+    fit = validation_fit_percent(model, u2, y2)
+    problems = model_problems(model, u.size * SAMPLE_PERIOD_S)
+    return Calibration(model, gain, tau, fit, p_gain, p_tau, problems)

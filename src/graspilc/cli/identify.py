@@ -18,7 +18,9 @@ def identify(
     na: int = typer.Option(2, help="Denominator order."),
     nb: int = typer.Option(2, help="Numerator order."),
     nk: int = typer.Option(1, help="Input delay (samples)."),
-    method: str = typer.Option("rls", help="rls or batch."),
+    method: str = typer.Option(
+        "oe", help="oe (output error with an offset: unbiased by sensor noise), rls or batch."
+    ),
     forgetting: float = typer.Option(1.0, help="RLS forgetting factor in (0, 1]."),
     contact_threshold: float = typer.Option(0.2, help="Contact threshold (N)."),
     dt: float | None = typer.Option(None, help="Sample period (s) for logs with a sample index."),
@@ -57,16 +59,19 @@ def identify(
         assert file is not None
         log = sysid.load_csv(file, dt=dt)
         u, y, k0 = sysid.trim_to_contact(log.servo_deg, log.force_n, contact_threshold)
-        model = sysid.fit_arx(
-            u,
-            y,
-            na,
-            nb,
-            nk,
-            log.dt,
-            method=method,  # type: ignore[arg-type]
-            forgetting=forgetting,
-        )
+        if method == "oe":
+            model = sysid.fit_oe(u, y, na, nb, nk, log.dt)
+        else:
+            model = sysid.fit_arx(
+                u,
+                y,
+                na,
+                nb,
+                nk,
+                log.dt,
+                method=method,  # type: ignore[arg-type]
+                forgetting=forgetting,
+            )
         return {
             "dt": log.dt,
             "num": model.num.tolist(),
@@ -80,6 +85,8 @@ def identify(
             },
             "fit_data": "the log",
             "dt_assumed": log.dt_assumed,
+            "offset_n": model.offset_n,
+            "problems": sysid.model_problems(model, y.size * log.dt),
         }
 
     out = run_or_fail(job)
@@ -115,6 +122,7 @@ def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: b
         "time_constant_s": cal.time_constant_s,
         "fit_percent": {"simulation": cal.fit_percent, "one_step": None},
         "fit_data": "a fresh grasp (seed + 1), not the identification grasp",
+        "problems": cal.problems,
         "paper": {
             "dc_gain_n_per_deg": cal.paper_dc_gain_n_per_deg,
             "time_constant_s": cal.paper_time_constant_s,
@@ -150,6 +158,12 @@ def identify_warnings(out: dict[str, Any]) -> None:
         err_console.print(
             f"[yellow]warning:[/] the log has a sample index and no time column: dt = "
             f"{out['dt']} s assumed (the hand's period); give --dt if it was sampled otherwise",
+            highlight=False,
+            soft_wrap=True,
+        )
+    for problem in out.get("problems", []):
+        err_console.print(
+            f"[yellow]warning:[/] the model is not one to design with: {problem}",
             highlight=False,
             soft_wrap=True,
         )
