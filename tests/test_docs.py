@@ -33,7 +33,10 @@ def test_guide_examples_run_and_print_what_they_show(tmp_path, monkeypatch):
     namespace: dict[str, object] = {"__name__": "guide"}
     for i, (code, shown) in enumerate(blocks):
         if "import pandas" in code and importlib.util.find_spec("pandas") is None:
-            pytest.skip("pandas is not installed: pip install -e '.[test]' runs this example")
+            pytest.skip(
+                "pandas is not installed: pip install -e '.[test]' -c constraints.txt "
+                "runs this example"
+            )
         stdout = io.StringIO()
         with contextlib.redirect_stdout(stdout):
             exec(compile(code, f"{GUIDE.name} example {i + 1}", "exec"), namespace)

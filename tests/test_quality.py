@@ -26,6 +26,9 @@ def test_static_checks_pass(command):
             [sys.executable, "-m", tool, "--version"], capture_output=True
         ).returncode
     ):
-        pytest.fail(f"{tool} is not installed; install the test extras: pip install -e '.[test]'")
+        pytest.fail(
+            f"{tool} is not installed; install the test extras: "
+            "pip install -e '.[test]' -c constraints.txt"
+        )
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
