@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -68,8 +69,14 @@ def test_numbers_are_each_stores_statistics(two_stores: tuple[Path, Path]) -> No
             want["spool", j].mean for j in range(len(got["error_norm"]))
         ]
         last = max(j for (o, j) in want if o == "spool")
-        assert got["converged"]["iteration"] == last
-        assert got["converged"]["max"] == want["spool", last].max
+        window = range(max(1, last - 3), last + 1)  # the last four, as run and floor say
+        assert got["converged"]["iterations"] == [window[0], last]
+        assert got["converged"]["mean"] == pytest.approx(
+            np.mean([want["spool", j].mean for j in window])
+        )
+        assert got["converged"]["max"] == pytest.approx(
+            np.mean([want["spool", j].max for j in window])
+        )
     # Only A has the dowel.
     assert pairs[("dowel", "thumb")]["B"] == {"error_norm": [], "converged": None}
     # B (half the gain, with D) removes less of the error at iteration 1 than A.

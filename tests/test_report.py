@@ -461,3 +461,26 @@ def test_the_report_package_loads_its_figures_on_first_use() -> None:
     assert result.returncode == 0, result.stderr
     assert "'graspilc.report' has no attribute 'no_such_name'" in result.stdout
     assert "write_report" in result.stdout
+
+
+def test_learning_candidates_are_a_table_not_raw_records(tmp_path: Path) -> None:
+    """A campaign's design judged many learning filters: each is a row with its fields as
+    columns, and no cell of the checks table shows a record as Python text."""
+    path = tmp_path / "s.sqlite"
+    options = ["--backend", "lti", "--object", "spool", "--runs", "1", "--iterations", "1"]
+    done = runner.invoke(app, ["run", *options, "--store", str(path), "--workers", "1"])
+    assert done.exit_code == 0, done.output
+    with Store(path) as store:
+        candidates = store.design(1, "spool", "thumb").checks["learning"]["candidates"]
+        write_report(store, 1, tmp_path / "report")
+    page = read_page(tmp_path / "report" / "index.html")
+    assert not [c for c in page.tables["check-table"][1:] if "{" in c[3]]
+    header, *rows = page.tables["candidate-table"]
+    assert len(rows) == len(candidates) > 1
+    assert header[:2] == ["object", "finger"] and "predicted_converged_n" in header
+    column = header.index("predicted_converged_n")
+    assert_allclose(
+        [float(r[column]) for r in rows],
+        [c["predicted_converged_n"] for c in candidates],
+        rtol=1e-3,
+    )

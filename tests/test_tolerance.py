@@ -105,10 +105,14 @@ def test_sensitivity_finds_the_parameter_that_moves_the_outcome():
     assert few["a"]["spearman"] == pytest.approx(1.0) and few["a"]["src"] is None
 
 
-def test_outcomes_are_the_last_two_iterations_against_iteration_0():
-    its = [{"error_norm_mean": v} for v in (20.0, 6.0, 5.0, 3.0)]
-    assert tolerance.outcomes(its) == {"converged_error_n": 4.0, "reduction": 0.8}
-    failed = [{"error_norm_mean": v} for v in (20.0, float("nan"))]
+def test_outcomes_are_the_campaigns_converged_error_against_iteration_0():
+    its = [{"index": j, "error_norm_mean": v} for j, v in enumerate((20.0, 9.0, 6.0, 5.0, 3.0))]
+    # iterations 1-4: the last four, as run and floor average them
+    assert tolerance.outcomes(its) == {"converged_error_n": 5.75, "reduction": 0.7125}
+    assert tolerance.outcomes(its[:2]) == {"converged_error_n": 9.0, "reduction": 0.55}
+    six = [{"index": j, "error_norm_mean": float(10 - j)} for j in range(7)]
+    assert tolerance.outcomes(six)["converged_error_n"] == 5.5  # iterations 3-6
+    failed = [{"index": j, "error_norm_mean": v} for j, v in enumerate((20.0, float("nan")))]
     assert tolerance.outcomes(failed) == {"converged_error_n": None, "reduction": None}
 
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from graspilc import tuning, youla
+from graspilc import youla
 from graspilc.config import CampaignConfig
 from graspilc.errors import ConfigError, GraspilcError
 from graspilc.hands.base import SAMPLE_PERIOD_S, Hand
@@ -58,6 +58,9 @@ __all__ = [
     "start",
     "resume",
     "MEASURED_OVER_PREDICTED",
+    "CONVERGED_SPAN",
+    "converged_window",
+    "converged_error",
     "learning_warnings",
     "summary",
 ]
@@ -298,6 +301,39 @@ def resume(
     return config
 
 
+CONVERGED_SPAN = 4
+"""How many of the last iterations a campaign's *converged error* averages."""
+
+
+def converged_window(last_iteration: int) -> tuple[int, int]:
+    """Iterations (first, last) whose mean error norm is the converged error.
+
+    The last :data:`CONVERGED_SPAN` iterations, never iteration 0 when there is a later
+    one: 3-6 for the default 6 iterations, 1-3 for 3, 0-0 for a campaign without
+    learning grasps. The one definition that ``run``, ``floor``, ``compare``, ``study``
+    and the warnings use.
+    """
+    if last_iteration < 1:
+        return (0, 0)
+    return (max(1, last_iteration - CONVERGED_SPAN + 1), last_iteration)
+
+
+def converged_error(means: Mapping[int, float]) -> tuple[float, tuple[int, int]] | None:
+    """The converged error (N) and the iterations it averages, or None without data.
+
+    Parameters
+    ----------
+    means : mapping
+        Iteration -> the runs' mean error norm (N), for the iterations with an ok run;
+        the window ends at the last of them.
+    """
+    if not means:
+        return None
+    lo, hi = converged_window(max(means))
+    window = [m for j, m in means.items() if lo <= j <= hi]
+    return float(np.mean(window)), (lo, hi)
+
+
 MEASURED_OVER_PREDICTED = 1.5
 """The measured converged error may exceed the design's prediction by this factor before
 the user is warned: the prediction assumes a linear hand with the identified noise."""
@@ -317,11 +353,12 @@ def learning_warnings(
             f"the error ends above iteration 0 ({means[-1]:.3g} N vs {means[0]:.3g} N): "
             "learning made it worse; lower --gain or give a --cutoff-hz"
         )
-    lo, hi = 3, tuning.DESIGN_ITERATIONS
-    late = [float(it["error_norm_mean"]) for it in iterations if lo <= it["index"] <= hi]
-    if learning is not None and late:
+    converged = converged_error(
+        {int(it["index"]): float(it["error_norm_mean"]) for it in iterations if it["runs"]}
+    )
+    if learning is not None and converged is not None and converged[1][0] > 0:
         predicted = float(learning["choice"]["predicted_converged_n"])
-        measured = float(np.mean(late))
+        measured, (lo, hi) = converged
         if measured > MEASURED_OVER_PREDICTED * predicted:
             out.append(
                 f"the measured converged error {measured:.3g} N (iterations {lo}-{hi}) is "
@@ -366,6 +403,11 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             d = store.design(cid, name, f)
             entry["learning"] = None if d is None else d.checks.get("learning")
             entry["warnings"] = learning_warnings(entry["iterations"], entry["learning"])
+            converged = converged_error(
+                {it["index"]: it["error_norm_mean"] for it in entry["iterations"] if it["runs"]}
+            )
+            entry["converged_n"] = None if converged is None else converged[0]
+            entry["converged_iterations"] = None if converged is None else list(converged[1])
         first = next((f for f in info.config["fingers"] if f in o["fingers"]), None)
         o["iterations"] = o["fingers"][first]["iterations"] if first else []
     return {"campaign": cid, "status": info.status, "objects": objects}

@@ -27,13 +27,11 @@ from graspilc.errors import DataError
 from graspilc.hands.base import FINGERS, Hand
 from graspilc.store import Store
 
-__all__ = ["REPLAY_KEY", "CONVERGED_ITERATIONS", "Floor", "replay", "campaign_floor"]
+__all__ = ["REPLAY_KEY", "Floor", "replay", "campaign_floor"]
 
 Array = npt.NDArray[np.float64]
 REPLAY_KEY = 1 << 21
 """Seed key of replayed grasps (no learning or identification grasp uses it)."""
-CONVERGED_ITERATIONS = (3, 6)
-"""Iterations whose mean error norm a campaign's converged error is (first, last)."""
 
 
 @dataclass(frozen=True)
@@ -173,15 +171,16 @@ def campaign_floor(
 
     The feedforward of the run's last grasp without a fault is replayed ``grasps`` times
     on the campaign's hand with its stored design, with seeds no learning grasp used.
-    Each finger's converged error (mean of iterations 3-6, from the store) is reported
-    as a multiple of its floor.
+    Each finger's converged error (:func:`graspilc.campaign.converged_error`: the mean
+    over the last four iterations, 3-6 by default, from the store) is reported as a
+    multiple of its floor.
 
     Returns
     -------
     dict
         ``{"campaign", "object", "run", "replayed_iteration", "fingers": {name: {...}}}``
-        with the :meth:`Floor.as_dict` numbers, ``converged_error_n`` and
-        ``converged_over_floor`` per finger.
+        with the :meth:`Floor.as_dict` numbers, ``converged_error_n``,
+        ``converged_iterations`` and ``converged_over_floor`` per finger.
     """
     from graspilc import campaign
     from graspilc.config import make_config
@@ -249,9 +248,10 @@ def campaign_floor(
     converged = _converged_errors(store, cid, object_name)
     fingers: dict[str, Any] = {}
     for f, fl in zip(config.fingers, floors, strict=True):
-        c = converged.get(f, float("nan"))
+        c, window = converged.get(f, (float("nan"), None))
         fingers[f] = fl.as_dict() | {
             "converged_error_n": c,
+            "converged_iterations": window,
             "converged_over_floor": c / fl.floor_n if fl.floor_n > 0 else float("nan"),
         }
     first = states[0]
@@ -264,11 +264,19 @@ def campaign_floor(
     }
 
 
-def _converged_errors(store: Store, cid: int, object_name: str) -> dict[str, float]:
-    """Mean error norm over iterations 3-6 (the runs' mean per iteration), per finger."""
-    lo, hi = CONVERGED_ITERATIONS
-    per: dict[str, list[float]] = {}
+def _converged_errors(
+    store: Store, cid: int, object_name: str
+) -> dict[str, tuple[float, list[int]]]:
+    """Each finger's converged error (N) and the iterations (first, last) it averages."""
+    from graspilc.campaign import converged_error
+
+    per: dict[str, dict[int, float]] = {}
     for s in store.iteration_stats(cid):
-        if s.object == object_name and lo <= s.iteration <= hi and s.runs:
-            per.setdefault(s.finger, []).append(s.mean)
-    return {f: float(np.mean(v)) for f, v in per.items()}
+        if s.object == object_name and s.runs:
+            per.setdefault(s.finger, {})[s.iteration] = s.mean
+    out = {}
+    for f, means in per.items():
+        found = converged_error(means)
+        if found is not None:
+            out[f] = (found[0], list(found[1]))
+    return out

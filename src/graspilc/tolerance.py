@@ -14,8 +14,9 @@ campaign's seed, so all of them see the same sensor noise and the differences be
 samples come from the parameters alone (common random numbers).
 
 What a sample achieved, per object (the first learning finger, as ``graspilc run``):
-the *converged error* is the mean error norm (N) over the last two iterations (iteration 0
-when the campaign does not learn), the *reduction* is ``1 - converged / iteration 0``.
+the *converged error* is :func:`graspilc.campaign.converged_error` (the mean error norm
+over the last four iterations, never iteration 0 when there is a later one), the
+*reduction* is ``1 - converged / iteration 0``.
 Over the samples, the study reports their spread (min, median, max, mean, standard
 deviation) and, for every varied parameter, Spearman's rank correlation with each
 outcome and the standardized regression coefficient (SRC, least squares on
@@ -325,8 +326,9 @@ def outcomes(iterations: Sequence[dict[str, Any]]) -> dict[str, float | None]:
     means = [it["error_norm_mean"] for it in iterations]
     if not means or not all(math.isfinite(m) for m in means):
         return dict.fromkeys(OUTCOMES)
-    tail = means[-2:] if len(means) > 2 else means[-1:]
-    converged = float(np.mean(tail))
+    found = campaign.converged_error({it["index"]: it["error_norm_mean"] for it in iterations})
+    assert found is not None
+    converged = found[0]
     return {
         "converged_error_n": converged,
         "reduction": 1.0 - converged / means[0] if means[0] > 0 else None,

@@ -241,6 +241,13 @@ def run(
     console.print(table)
     for name, obj in out["objects"].items():
         for finger, entry in obj["fingers"].items():
+            if entry.get("converged_n") is not None:
+                lo, hi = entry["converged_iterations"]
+                console.print(
+                    f"{name}, {finger}: converged error {entry['converged_n']:.3f} N "
+                    f"(mean of iterations {lo}-{hi})",
+                    highlight=False,
+                )
             if entry.get("learning") is not None:
                 console.print(f"{name}, {finger}:", end=" ", highlight=False)
                 print_learning(entry["learning"])
@@ -273,7 +280,7 @@ def floor(
 
     Reports per object and finger the grasp-to-grasp part F, the repeatable error |ē|,
     the unreachable start, the floor sqrt(start² + F²) and the campaign's converged
-    error (mean of iterations 3-6) as a multiple of it.
+    error (mean of the last four iterations, 3-6 by default) as a multiple of it.
     """
     from rich.progress import Progress
     from rich.table import Table
@@ -307,7 +314,7 @@ def floor(
         "|ē| (N)",
         "start (N)",
         "floor (N)",
-        "converged (N)",
+        "converged (N), iterations",
         "× floor",
         title=f"campaign {campaign_id}: achievable floor from {grasps} replays of run {run}",
     )
@@ -321,7 +328,8 @@ def floor(
                 f"{v['mean_error_norm_n']:.3f}",
                 f"{v['unreachable_n']:.3f}",
                 f"{v['floor_n']:.3f}",
-                f"{v['converged_error_n']:.3f}",
+                f"{v['converged_error_n']:.3f}"
+                + (f", {w[0]}-{w[1]}" if (w := v["converged_iterations"]) else ""),
                 f"{v['converged_over_floor']:.2f}",
             )
     console.print(table)

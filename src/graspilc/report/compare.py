@@ -8,8 +8,10 @@ the default store or ``PATH:ID``) and returns :class:`Comparison`, the numbers;
     Per object and finger: every campaign's mean error norm ``||e||_2`` (N) per
     iteration with its min-max band over the ``ok`` runs.
 ``compare_converged``
-    Per object and finger: every campaign's converged error, the error norm of its last
-    iteration with an ``ok`` run (mean, min and max over runs), as grouped bars.
+    Per object and finger: every campaign's converged error
+    (:func:`graspilc.campaign.converged_error`: the mean error norm over its last four
+    iterations with an ``ok`` run, 3-6 by default), with the mean of those iterations'
+    min and max over runs as its band, as grouped bars.
 
 Only the configuration fields whose values differ between the campaigns are listed;
 everything shown is recomputed from the stored error arrays
@@ -95,10 +97,22 @@ class Entry:
         """This campaign's statistics of one object and finger, by iteration."""
         return [s for s in self.stats if (s.object, s.finger) == (obj, finger)]
 
-    def converged(self, obj: str, finger: str) -> IterationStats | None:
-        """Statistics of the last iteration with an ``ok`` run, or None."""
-        ok = [s for s in self.series(obj, finger) if s.runs]
-        return ok[-1] if ok else None
+    def converged(self, obj: str, finger: str) -> dict[str, Any] | None:
+        """The converged error (N) with its band and iterations, or None without data."""
+        from graspilc.campaign import converged_error
+
+        ok = {s.iteration: s for s in self.series(obj, finger) if s.runs}
+        found = converged_error({j: s.mean for j, s in ok.items()})
+        if found is None:
+            return None
+        mean, (lo, hi) = found
+        window = [s for j, s in ok.items() if lo <= j <= hi]
+        return {
+            "mean": mean,
+            "min": float(np.mean([s.min for s in window])),
+            "max": float(np.mean([s.max for s in window])),
+            "iterations": [lo, hi],
+        }
 
 
 @dataclass(frozen=True)
@@ -128,10 +142,9 @@ class Comparison:
         for obj, finger in self.pairs:
             pair: dict[str, Any] = {"object": obj, "finger": finger, "campaigns": {}}
             for e in self.entries:
-                last = e.converged(obj, finger)
                 pair["campaigns"][e.name] = {
                     "error_norm": [_stat(s) for s in e.series(obj, finger)],
-                    "converged": None if last is None else _stat(last),
+                    "converged": e.converged(obj, finger),
                 }
             out["pairs"].append(pair)
         return out
@@ -221,9 +234,9 @@ def _converged_figure(c: Comparison, data: Sidecar) -> Any:
     x = np.arange(len(c.pairs), dtype=float)
     for k, e in enumerate(c.entries):
         last = [e.converged(o, f) for o, f in c.pairs]
-        mean = np.array([math.nan if s is None else s.mean for s in last])
-        low = np.array([math.nan if s is None else s.min for s in last])
-        high = np.array([math.nan if s is None else s.max for s in last])
+        mean = np.array([math.nan if s is None else s["mean"] for s in last])
+        low = np.array([math.nan if s is None else s["min"] for s in last])
+        high = np.array([math.nan if s is None else s["max"] for s in last])
         at = x + (k - (len(c.entries) - 1) / 2) * width
         ax.bar(at, mean, width, color=f"C{k}", label=f"{e.name}: {e.ref.label}")
         ax.errorbar(at, mean, yerr=[mean - low, high - mean], fmt="none", ecolor="k", lw=1)
@@ -232,11 +245,11 @@ def _converged_figure(c: Comparison, data: Sidecar) -> Any:
             "y": mean,
             "low": low,
             "high": high,
-            "iteration": [None if s is None else s.iteration for s in last],
+            "iterations": [None if s is None else s["iterations"] for s in last],
         }
     ax.set_xticks(x, [f"{o} / {f}" for o, f in c.pairs])
     ax.set_ylabel("converged ||e||$_2$ (N)")
-    ax.set_title("converged error: last iteration with an ok run (mean, min-max)")
+    ax.set_title("converged error: mean of the last four iterations (band: their min-max)")
     ax.legend(loc="best")
     return fig
 
@@ -275,8 +288,7 @@ def write_comparison(c: Comparison, out_dir: str | Path) -> Path:
                 pair["object"],
                 pair["finger"],
                 name,
-                s["iteration"],
-                s["runs"],
+                "{}-{}".format(*s["iterations"]),
                 s["mean"],
                 s["min"],
                 s["max"],
@@ -309,11 +321,10 @@ def write_comparison(c: Comparison, out_dir: str | Path) -> Path:
                     "object",
                     "finger",
                     "campaign",
-                    "iteration",
-                    "runs ok",
+                    "iterations",
                     "mean (N)",
-                    "min (N)",
-                    "max (N)",
+                    "min (N), mean",
+                    "max (N), mean",
                 ],
                 rows,
                 "converged-table",

@@ -153,6 +153,8 @@ def _check_rows(report: Report) -> list[list[Any]]:
         if p.design is None:
             continue
         for name, value in flatten(p.design.checks):
+            if _is_records(value):  # the learning candidates: a table of their own
+                continue
             shown = value
             if name == "gain_margin" and isinstance(value, float) and value > 0:
                 shown = f"{value:.4g} ({20 * math.log10(value):.1f} dB)"
@@ -160,6 +162,37 @@ def _check_rows(report: Report) -> list[list[Any]]:
                 shown = ", ".join(format_number(v) for v in value)
             rows.append([p.object, p.finger, name, format_number(shown)])
     return rows
+
+
+def _is_records(value: Any) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+
+
+def _candidate_table(report: Report) -> str:
+    """Every design's learning-filter candidates, one row each, one column per field."""
+    rows: list[dict[str, Any]] = []
+    for p in report.pairs:
+        if p.design is None:
+            continue
+        for _name, value in flatten(p.design.checks):
+            if _is_records(value):
+                rows += [{"object": p.object, "finger": p.finger} | dict(flatten(c)) for c in value]
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    return html_table(
+        columns or ["object", "finger"],
+        [[_cell(r.get(c)) for c in columns] for r in rows],
+        "candidate-table",
+    )
+
+
+def _cell(value: Any) -> Any:
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, list):
+        return ", ".join(format_number(v) for v in value)
+    return value
 
 
 def _figure_html(fig: FigureFile, label: str) -> str:
@@ -256,6 +289,10 @@ def _page(report: Report) -> str:
             "check-table",
             numeric=[False, False, False, True],
         ),
+        '<h3 id="candidates">Learning filter candidates</h3>',
+        "<p>Every D and gain schedule the design judged on the worst plant of the model's "
+        "uncertainty set; the choice is in the checks above.</p>",
+        _candidate_table(report),
         '<h2 id="failed">Failed iterations</h2>',
         html_table(
             ["object", "finger", "run", "iteration", "fault"],

@@ -133,8 +133,8 @@ td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}</style></head><body>
 <h1>Study {out["study"]}: {esc(out["name"])}</h1>
 <p>{len(out["samples"])} samples, created {esc(out["created"])} UTC; varied:
 {esc(", ".join(out["varied"]) or "nothing numeric")}. Converged error: mean error norm of
-the last two iterations; reduction: 1 − converged / iteration 0; "moves it most": the
-largest |Spearman ρ|.</p>
+the last four iterations (never iteration 0 with a later one); reduction: 1 − converged /
+iteration 0; "moves it most": the largest |Spearman ρ|.</p>
 {figures}
 <table><tr><th>object</th><th>outcome</th><th>samples</th><th>min</th><th>median</th>
 <th>max</th><th>std</th><th>moves it most</th><th>Spearman ρ</th></tr>{"".join(rows)}</table>
