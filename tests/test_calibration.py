@@ -139,8 +139,10 @@ def test_cli_calibrate_against_the_emulator_and_hand_check_uses_it(
         # The bench keeps the last weight, 9.81 N: hand check reads it through the curve.
         check = runner.invoke(app, ["hand", "check", "--port", port])
         assert check.exit_code == 0, check.output
-        thumb = float(check.stdout.splitlines()[-1].split()[0])
-        assert_allclose(thumb, 9.81, atol=0.25)
+        lines = check.stdout.splitlines()
+        forces = lines[lines.index("thumb index middle ring little (N)") + 1]
+        assert_allclose(float(forces.split()[0]), 9.81, atol=0.25)
+        assert lines[-1].startswith("forces from graspilc-calibration.json (made ")
     finally:
         emulator.terminate()
         emulator.wait(10)

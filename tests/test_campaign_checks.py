@@ -99,7 +99,8 @@ def test_config_types_are_strict_and_counts_bounded(tmp_path):
         "samples = 200000": "samples: Input should be less than or equal to 2000",
         "delay = 100000": "delay: Input should be less than or equal to 20",
         "poles = [nan]": "poles.0: Input should be a finite number",
-        'law = "p-type"\ngain = 2.0': "the p-type law's gain is ptype_gain",
+        'law = "p-type"\ngain = 20.0': "ptype_gain: Input should be less than or equal to 10",
+        'law = "p-type"\nptype_gain = 0.2\ngain = 2.0': "the p-type law's gain is ptype_gain",
         "ptype_gain = 0.2": "ptype_gain is the p-type law's gain",
     }
     for text, message in cases.items():
@@ -111,6 +112,9 @@ def test_config_types_are_strict_and_counts_bounded(tmp_path):
     with pytest.raises(ConfigError, match="not UTF-8 text"):
         load_config(path)
     assert make_config({"gain": 2, "samples": 100}).gain == 2.0  # an integer is a number
+    path.write_text('law = "p-type"\ngain = 0.3\n')  # as --gain: the chosen law's gain
+    p_type = load_config(path)
+    assert (p_type.ptype_gain, p_type.gain) == (0.3, 1.0)
 
 
 def test_gain_is_the_gain_of_the_chosen_law_and_lists_accept_both_forms(tmp_path):

@@ -123,6 +123,19 @@ class CampaignConfig(BaseModel):
             raise ValueError(f"continuous target poles must be -1000 rad/s or slower, found {v}")
         return v
 
+    @model_validator(mode="before")
+    @classmethod
+    def _gain_of_the_chosen_law(cls, data: Any) -> Any:
+        """``gain`` is the chosen law's gain, in a file as with --gain: the p-type law's k."""
+        if (
+            isinstance(data, dict)
+            and data.get("law") == "p-type"
+            and "gain" in data
+            and "ptype_gain" not in data
+        ):
+            data = {k: v for k, v in data.items() if k != "gain"} | {"ptype_gain": data["gain"]}
+        return data
+
     @model_validator(mode="after")
     def _options_that_apply(self) -> CampaignConfig:
         """Refuse options the chosen backend or law would ignore."""

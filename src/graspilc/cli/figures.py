@@ -135,7 +135,9 @@ def report(
         False, "--study", help="ID is a study (`graspilc study`): its figures, in study-ID."
     ),
 ) -> None:
-    """Write a campaign's figures (PNG, SVG) and a self-contained HTML page into a folder."""
+    """Write a campaign's figures (PNG, SVG, each with its data as JSON) and an HTML page
+    that shows them into a folder; move or share the folder whole (the page links the
+    files beside it, and loads nothing from elsewhere)."""
     from graspilc.report.page import write_report
 
     if study:

@@ -49,6 +49,21 @@ def hand_check(
     )
     console.print(" ".join(FINGERS) + " (N)", highlight=False)
     console.print(" ".join(f"{f:.3f}" for f in result["force_n"]), highlight=False)
+    if calibration is None:
+        console.print(
+            "forces from the FSR datasheet's curve: no graspilc-calibration.json in this "
+            f"folder (`graspilc hand calibrate --port {port}` writes one)",
+            highlight=False,
+            soft_wrap=True,
+        )
+    else:
+        made = calibration.created or "at an unknown time"
+        console.print(
+            f"forces from graspilc-calibration.json (made {made} on "
+            f"{calibration.source or 'an unnamed port'})",
+            highlight=False,
+            soft_wrap=True,
+        )
     if result["faults"]:
         console.print(f"faults: {', '.join(result['faults'])}", highlight=False)
 

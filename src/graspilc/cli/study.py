@@ -51,7 +51,8 @@ def study(
     except KeyboardInterrupt:
         err_console.print(
             "interrupted: every sample is a campaign; continue one with "
-            f"`graspilc run --resume ID --store {path}` (`graspilc runs list` shows them)",
+            f"`graspilc run --resume ID --store {path}` (`graspilc runs list --store {path}` "
+            "shows them)",
             highlight=False,
             soft_wrap=True,
         )
@@ -114,6 +115,6 @@ def print_study(out: dict[str, Any], path: Any) -> None:
                 soft_wrap=True,
             )
     console.print(
-        f"stored in {path}; figures: graspilc report {out['study']} --study",
+        f"stored in {path}; figures: graspilc report {out['study']} --study --store {path}",
         highlight=False,
     )

@@ -1,8 +1,9 @@
 """Figures and the HTML report of a stored campaign.
 
 :func:`write_report` reads one campaign from a :class:`~graspilc.store.Store` and writes
-a folder with every figure as PNG and SVG and one self-contained ``index.html`` (no
-JavaScript, no external address; it links only the figure files next to it). Per
+a folder with every figure as PNG and SVG and one ``index.html`` that shows them (no
+JavaScript, no external address; it links only the figure files next to it, so the
+folder moves and is shared whole). Per
 object and finger the figures are, named ``{kind}_{object}_{finger}.png`` / ``.svg``:
 
 ``fit``
