@@ -126,6 +126,9 @@ def test_cli_calibrate_against_the_emulator_and_hand_check_uses_it(
         emulator.stdout.readline()  # "emulating the hand ... on"
         port = emulator.stdout.readline().strip()
         monkeypatch.chdir(tmp_path)
+        # The README's order: check the hand first; that reading moves no weight.
+        first = runner.invoke(app, ["hand", "check", "--port", port])
+        assert first.exit_code == 0, first.output
         result = runner.invoke(
             app,
             ["hand", "calibrate", "--port", port, "--fingers", "thumb", "--weights", weights],

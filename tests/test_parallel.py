@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,14 +120,33 @@ def test_an_unreachable_scheduler_says_how_to_start_one(monkeypatch, tmp_path):
     assert not path.exists()
 
 
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def users_environment() -> dict[str, str]:
+    """This environment without the one-thread BLAS settings the test session makes: a
+    user's shell, where NumPy would start one BLAS thread per core."""
+    return {k: v for k, v in os.environ.items() if k not in BLAS_THREADS}
+
+
 @pytest.mark.slow
 def test_a_real_dask_cluster_runs_the_campaign_the_serial_campaign_runs(tmp_path):
+    """One worker (in a user's environment), two worker processes and a Dask cluster
+    store the same campaign byte for byte."""
     distributed = pytest.importorskip("distributed")
     common = ["--object", "spool,ball", "--runs", "3", "--iterations", "2", "--json"]
-    serial = runner.invoke(
-        app, ["run", *common, "--workers", "1", "--store", str(tmp_path / "a.sqlite")]
+    here = [sys.executable, "-m", "graspilc", "run", *common, "--workers", "1"]
+    serial = subprocess.run(
+        [*here, "--store", str(tmp_path / "a.sqlite")],
+        capture_output=True,
+        text=True,
+        env=users_environment(),
     )
-    assert serial.exit_code == 0, serial.output
+    assert serial.returncode == 0, serial.stderr
+    two = runner.invoke(
+        app, ["run", *common, "--workers", "2", "--store", str(tmp_path / "c.sqlite")]
+    )
+    assert two.exit_code == 0, two.output
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
@@ -137,6 +158,53 @@ def test_a_real_dask_cluster_runs_the_campaign_the_serial_campaign_runs(tmp_path
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["objects"] == json.loads(serial.stdout)["objects"]
     assert store_rows(tmp_path / "a.sqlite") == store_rows(tmp_path / "b.sqlite")
+    assert store_rows(tmp_path / "a.sqlite") == store_rows(tmp_path / "c.sqlite")
+
+
+@pytest.mark.slow
+def test_a_lost_cluster_interrupts_the_campaign_and_it_resumes_exactly(tmp_path):
+    """The whole cluster dies mid-campaign: the campaign is interrupted (exit 2, the
+    --resume line), and resumed on worker processes it ends as an uninterrupted one."""
+    distributed = pytest.importorskip("distributed")
+    # Many short runs: tasks are still in flight when the first one is stored.
+    common = ["--backend", "lti", "--object", "spool", "--runs", "100", "--iterations", "3"]
+    lost = tmp_path / "lost.sqlite"
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        command = [sys.executable, "-m", "graspilc", "run", *common]
+        process = subprocess.Popen(
+            [*command, "--scheduler", cluster.scheduler_address, "--store", str(lost)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        while process.poll() is None and not stored_grasps(lost):
+            time.sleep(0.05)
+    out, err = process.communicate(timeout=120)
+    assert process.returncode == 2, out + err
+    assert "went away mid-campaign" in err and "Traceback" not in err
+    assert f"`graspilc run --resume 1 --store {lost}`" in " ".join(err.split())
+    with Store(lost, create=False) as db:
+        assert db.campaign(1).status == "interrupted"
+        assert 0 < len(db.done(1)) < 400  # the runs in flight are lost, the stored kept
+    resumed = runner.invoke(app, ["run", "--resume", "1", "--workers", "2", "--store", str(lost)])
+    assert resumed.exit_code == 0, resumed.output
+    whole = tmp_path / "whole.sqlite"
+    done = runner.invoke(app, ["run", *common, "--workers", "1", "--store", str(whole)])
+    assert done.exit_code == 0, done.output
+    assert store_rows(lost) == store_rows(whole)
+
+
+def stored_grasps(path: Path) -> int:
+    """Grasps a running campaign has stored so far (0 before its store exists)."""
+    if not path.exists():
+        return 0
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as conn:
+            return conn.execute("SELECT COUNT(*) FROM iterations").fetchone()[0]
+    except sqlite3.OperationalError:  # not created yet
+        return 0
 
 
 DIE_AFTER_ONE_GRASP = """

@@ -13,6 +13,7 @@ before the first task): MuJoCo's results are bit-identical only for the same bui
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
 import select
@@ -185,9 +186,15 @@ def _cluster(address: str) -> Iterator[Pool]:
             "--scheduler needs Dask, which is not installed: pip install 'graspilc[cluster]' "
             "here and on every worker machine"
         ) from None
+    # A lost scheduler is the campaign's error to report (interrupted, with the resume
+    # line); the client's tracebacks of its reconnection attempts are not the user's.
+    logger = logging.getLogger("distributed")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:
+        logger.setLevel(level)
         raise ConfigError(
             f"cannot reach a Dask scheduler at {address!r} ({exc}); start one with "
             "`dask scheduler`, workers with `dask worker ADDRESS`, and pass the address "
@@ -222,3 +229,4 @@ def _cluster(address: str) -> Iterator[Pool]:
             executor.shutdown(wait=False)
     finally:
         client.close()
+        logger.setLevel(level)

@@ -176,7 +176,8 @@ class Scheduler:
         except (CancelledError, BrokenExecutor) as exc:
             raise PoolError(
                 f"the workers on {self.pool.where} went away mid-campaign "
-                f"({type(exc).__name__}: {exc or 'task cancelled'}); every grasp stored so "
+                f"({type(exc).__name__}: {str(exc) or 'its task was cancelled'}); every grasp "
+                "stored so "
                 "far is kept: start the workers (or the cluster) again and resume"
             ) from None
 

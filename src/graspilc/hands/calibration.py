@@ -342,8 +342,10 @@ class WeightBench(Hand):
     """The calibration bench in simulation: an open hand with dead weights on its pads.
 
     The weights follow the order an operator is asked for them by :func:`calibrate`
-    (finger by finger, weight by weight): each :meth:`reset` puts the next load on its
-    pad. Put it behind :class:`graspilc.hands.emulator.Emulator` with an FSR off the
+    (finger by finger, weight by weight): each :meth:`reset` after a weight was read
+    (stepped on) puts the next load on its pad, so a reset that reads nothing (``graspilc
+    hand check``, before the calibration as the README orders) keeps the weight in place.
+    Put it behind :class:`graspilc.hands.emulator.Emulator` with an FSR off the
     datasheet's curve to calibrate the serial path end to end.
 
     Parameters
@@ -369,7 +371,8 @@ class WeightBench(Hand):
         self.noise_std_n = noise_std_n
         self._rng = np.random.default_rng(seed)
         self._load = np.zeros(self.n_fingers)
-        self._resets = 0
+        self._next = 0  # the schedule's next weight
+        self._read = True  # the weight on the pad was read: the next reset moves on
         self._tick = 0
 
     def load(self, force_n: npt.ArrayLike) -> None:
@@ -386,14 +389,16 @@ class WeightBench(Hand):
                        sequence=self._tick)  # fmt: skip
 
     def reset(self, seed: int | None = None) -> Reading:
-        if self._resets < len(self.schedule):
-            finger, w = self.schedule[self._resets]
+        if self._read and self._next < len(self.schedule):
+            finger, w = self.schedule[self._next]
             self._load = np.zeros(self.n_fingers)
             self._load[finger] = w
-        self._resets += 1
+            self._next += 1
+            self._read = False
         return self._reading()
 
     def step(self, servo_deg: npt.ArrayLike) -> Reading:
+        self._read = True
         return self._reading()
 
     def release(self) -> None:

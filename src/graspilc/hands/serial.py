@@ -218,9 +218,11 @@ class SerialHand(Hand):
                 self._configure(self._watchdog_periods)
             port.reset_input_buffer()
             self._reader.clear()
-            for _ in range(self.max_missed_frames):
+            for attempt in range(self.max_missed_frames):
                 seq = self._send(M.RESET, seed is not None, seed or 0)
-                reading = self._await_telemetry(seq, resync=True)
+                # Each RESET restarts the board's hold: wait twice as long each time, so a
+                # board emulated far slower than real time (a loaded machine) still arms.
+                reading = self._await_telemetry(seq, resync=True, patience=2**attempt)
                 if reading is not None:
                     self._armed = True
                     self._missed = 0
@@ -402,17 +404,19 @@ class SerialHand(Hand):
             "check the cable and the firmware version"
         )
 
-    def _await_telemetry(self, seq: int, resync: bool = False) -> Reading | None:
+    def _await_telemetry(
+        self, seq: int, resync: bool = False, patience: float = 1.0
+    ) -> Reading | None:
         """The telemetry frame that acknowledges message ``seq``, or None at the deadline.
 
         ``resync``: the answer to RESET, which comes after the board held the hand open for
-        :data:`~graspilc.hands.protocol.RESET_SETTLE_US` (waited for twice, for a board
-        emulated slower than real time).
+        :data:`~graspilc.hands.protocol.RESET_SETTLE_US` (waited for ``2 * patience`` times
+        that, for a board emulated slower than real time).
         """
         timeout = self.frame_timeout_s
         if resync:
             self._rx_seq = None
-            timeout += 2 * p.RESET_SETTLE_US / 1e6
+            timeout += 2 * patience * p.RESET_SETTLE_US / 1e6
         deadline = time.monotonic() + timeout
         while (got := self._next(deadline)) is not None:
             frame, fields = got
