@@ -37,7 +37,7 @@ def refused(args: list[str], *expected: str) -> str:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--dt", "-0.02"], "expected a sample period dt > 0 s (finite), found -0.02"),
+        (["--dt", "-0.02"], "--dt: expected 0.0001 to 10 s, found -0.02"),
         (["--dt", "nan"], "found nan"),
         (["--dt", "inf"], "found inf"),
         (["--plant-num", "0"], "the plant P is zero"),
@@ -45,9 +45,9 @@ def refused(args: list[str], *expected: str) -> str:
         (["--plant-num", ""], "give at least one number"),
         (
             ["--plant-num", "nan,0.6"],
-            "expected finite coefficients, found the numerator [nan, 0.6]",
+            "--plant-num: expected finite numbers from -1e+06 to 1e+06, found nan",
         ),
-        (["--poles=nan"], "finite continuous poles in the left half plane"),
+        (["--poles=nan"], "--poles: expected finite numbers"),
         (["--poles=2"], "found [2.0]"),
         (["--plant-num", "1,0.5,0.1", "--plant-den", "1,0.2"], "the plant P is improper"),
         (["--delay", "70"], "expected a delay of 0 to 20 samples, found 70"),
@@ -61,9 +61,9 @@ def test_design_refuses_bad_input(args, message):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--dt", "-1"], "found -1.0"),
+        (["--dt", "-1"], "--dt: expected 0.0001 to 10 s, found -1"),
         (["--dt", "nan"], "found nan"),
-        (["--runs", "100000000"], "--runs: expected 1 to 10000, found 1e+08"),
+        (["--runs", "100000000"], "--runs: expected 1 to 10000, found 100000000"),
         (["--samples", "200000"], "--samples: expected 10 to 2000"),
         (["--rise-s", "-1"], "--rise-s: expected 0 to 60 s"),
         (["--reference-n", "50"], "--reference-n: expected 0 to 19.62 N"),
@@ -130,8 +130,7 @@ def test_identify_refuses_a_bad_period_and_says_when_it_assumes_one(tmp_path):
     csv_log(log, "sample,servo_deg,force_n")
     refused(
         ["identify", str(log), "--dt", "inf"],
-        "positive sample period in seconds (finite), found dt = inf",
-        "--dt 0.0568",
+        "--dt: expected 0.0001 to 10 s, found inf",
     )
     result = runner.invoke(app, ["identify", str(log), "--json"])
     assert result.exit_code == 0, result.output

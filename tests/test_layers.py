@@ -15,7 +15,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "graspilc"
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("foundation", ("graspilc", "errors", "objects", "seeds", "atomicfile", "closing")),
+    ("foundation", ("graspilc", "errors", "objects", "seeds", "atomicfile", "readfile", "closing")),
     ("maths", ("lti", "sysid", "youla", "ilc", "convergence", "divergence", "tuning", "paper")),
     ("hands", ("hands", "hands.*")),
     ("loop", ("loop", "calibrate")),

@@ -87,14 +87,48 @@ def check(config: CampaignConfig) -> None:
             spec.check_pads(config.fingers)
         for f in config.fingers:
             reference_n(config, obj, f)
-    if config.backend == "serial" and config.port is None:
-        raise ConfigError(_NO_PORT)
+    if config.backend == "serial":
+        _check_port(config.port)
     T = youla.target_from_poles(config.poles, SAMPLE_PERIOD_S, config.delay)
     d = youla.design(make_tf(*PAPER_PLANT, SAMPLE_PERIOD_S), T)
     make_law(config, d.L, d.T)
 
 
 _NO_PORT = "port: the serial backend needs --port PORT, found none; `graspilc ports` lists them"
+
+
+def _check_port(port: str | None) -> None:
+    """Refuse a serial port that cannot open, and a calibration that would be refused.
+
+    A port given as a path must be a character device there (a URL such as
+    ``socket://`` or ``loop://`` is left to pyserial); the calibration of
+    ``graspilc hand calibrate`` in the current folder, if any, must read and validate.
+    Both fail here, before the store is opened, instead of leaving an empty campaign.
+    """
+    import os
+    import stat
+
+    from graspilc.hands.calibration import default_calibration
+
+    if port is None:
+        raise ConfigError(_NO_PORT)
+    if "://" not in port:
+        try:
+            mode = os.stat(port).st_mode
+        except OSError as exc:
+            raise ConfigError(
+                f"port: cannot open the serial port {port!r} ({exc.strerror}); plug the hand "
+                "in, or pick a port `graspilc ports` lists"
+            ) from None
+        if not stat.S_ISCHR(mode):
+            raise ConfigError(
+                f"port: expected a serial device at {port!r}, found a file that is not one; "
+                "pick a port `graspilc ports` lists"
+            )
+    try:
+        default_calibration()
+    except GraspilcError as exc:
+        raise ConfigError(f"{exc}; or move it away to use the datasheet's curve") from None
 
 
 def make_hand(config: CampaignConfig, object_name: str) -> Hand:
@@ -266,6 +300,28 @@ def resume(
     serial campaign on another port (the board may enumerate anew after a replug); the
     stored configuration then records it. Nothing is stored before every check passed.
     """
+    config, changes = resumed_config(store, cid, iterations, port)
+    with store.hold(cid):  # a campaign another process runs is refused before any write
+        if changes:
+            store.set_config(cid, config.model_dump())
+        execute(store, cid, config, progress, hand_factory, pool)
+    return config
+
+
+def resumed_config(
+    store: Store, cid: int, iterations: int | None = None, port: str | None = None
+) -> tuple[CampaignConfig, dict[str, Any]]:
+    """The configuration :func:`resume` would continue with, and what it changes; checked.
+
+    Reads only: the command line calls it on a read-only store first, so a refused
+    resume leaves the store's file as it was (not even its journal mode changes).
+
+    Raises
+    ------
+    ConfigError, DesignError, StoreError
+        No such campaign, fewer iterations than stored, --port off the serial backend,
+        or a configuration :func:`check` refuses.
+    """
     from graspilc.config import make_config
 
     info = store.campaign(cid)
@@ -288,11 +344,7 @@ def resume(
     if changes:
         config = make_config(info.config | changes, f"campaign {cid}")
     check(config)
-    with store.hold(cid):  # a campaign another process runs is refused before any write
-        if changes:
-            store.set_config(cid, config.model_dump())
-        execute(store, cid, config, progress, hand_factory, pool)
-    return config
+    return config, changes
 
 
 MEASURED_OVER_PREDICTED = 1.5

@@ -9,7 +9,6 @@ that runs until it is killed.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -25,6 +24,7 @@ from pydantic import (
 from graspilc.errors import ConfigError
 from graspilc.hands.base import FINGERS
 from graspilc.hands.parameters import HandParameters
+from graspilc.readfile import read_toml
 
 __all__ = [
     "Backend",
@@ -186,15 +186,5 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Ca
         The file is missing, is not TOML, or has a bad or unknown field.
     """
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot read the configuration {p}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(
-            f"{p} is not UTF-8 text (byte {exc.start}: {exc.object[exc.start : exc.start + 1]!r}); "
-            "TOML files are UTF-8: save it as UTF-8"
-        ) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p} is not valid TOML: {exc}; fix the syntax") from exc
+    data = read_toml(p, "the configuration", error=ConfigError)  # regular, bounded, UTF-8
     return make_config(data | (overrides or {}), str(p))

@@ -44,6 +44,7 @@ __all__ = [
     "FORMATS",
     "MODEL_COLUMNS",
     "SYSTEMS",
+    "MAT_LIMIT_SAMPLES",
     "model_rows",
     "design_rows",
     "mat_data",
@@ -70,6 +71,9 @@ MODEL_COLUMNS: tuple[str, ...] = (
 """Columns of the models export."""
 SYSTEMS: tuple[str, ...] = ("Q", "C", "L", "T")
 """Transfer functions of a design, in export order."""
+MAT_LIMIT_SAMPLES = 1 << 25
+"""Most samples of one stacked array of a ``.mat`` export (256 MiB of float64); the
+runs x iterations x samples of a real campaign are far fewer."""
 
 
 def _coefficients(values: Iterable[float]) -> str:
@@ -181,6 +185,12 @@ def mat_data(store: Store, campaign_id: int) -> dict[str, Any]:
             its = [it for r in runs.values() for it in r.values()]
             shape = (max(runs) + 1, max(it.iteration for it in its) + 1)
             n = max(it.n_samples for it in its)
+            if shape[0] * shape[1] * n > MAT_LIMIT_SAMPLES:
+                raise StoreError(
+                    f"a .mat export of {obj}, {finger} would hold {shape[0]} runs x "
+                    f"{shape[1]} iterations x {n} samples, more than {MAT_LIMIT_SAMPLES} per "
+                    "array; export it as CSV (--format csv), which streams the samples"
+                )
             arrays = {EXPORT_UNITS[f]: np.full((*shape, n), np.nan) for f in ARRAY_FIELDS}
             status = np.full(shape, np.nan)
             norms = np.full(shape, np.nan)

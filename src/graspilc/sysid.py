@@ -25,6 +25,7 @@ import numpy.typing as npt
 from graspilc.errors import DataError, IdentificationError
 from graspilc.lti import make_tf
 from graspilc.objects import SAMPLE_PERIOD_S
+from graspilc.readfile import read_text
 
 __all__ = [
     "FitMode",
@@ -52,6 +53,8 @@ TIME_COLUMNS = ("time_s", "time", "t")
 INDEX_COLUMNS = ("sample", "index", "k")
 SERVO_COLUMNS = ("servo_deg", "servo", "position_deg", "position", "u")
 FORCE_COLUMNS = ("force_n", "force", "y")
+LOG_LIMIT_BYTES = 64 << 20
+"""Largest log read (bytes): about two million rows, hours at the board's period."""
 
 
 @dataclass(frozen=True)
@@ -424,15 +427,7 @@ def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
             f"expected a positive sample period in seconds (finite), found dt = {dt}; "
             "give the period the log was sampled at, e.g. --dt 0.0568"
         )
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise DataError(f"cannot read the log {p}: {exc.strerror}; check the path") from exc
-    except UnicodeDecodeError as exc:
-        raise DataError(
-            f"{p} is not a UTF-8 text file (byte {exc.start}: {exc.reason}); export the log "
-            "as CSV text"
-        ) from None
+    text = read_text(p, "the log", LOG_LIMIT_BYTES, encoding="utf-8-sig")  # regular, bounded
     reader = csv.reader(text.splitlines())
     header = [h.strip().lower() for h in next(reader, [])]
 

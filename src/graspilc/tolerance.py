@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from graspilc.errors import ConfigError
 from graspilc.hands.parameters import PARAMETER_NAMES, HandParameters
 from graspilc.parallel import Pool
 from graspilc.progress import Job, Progress
+from graspilc.readfile import read_toml
 from graspilc.store import Store
 
 __all__ = [
@@ -197,6 +197,12 @@ class StudySpec:
                     f"samples: expected 1 to {MAX_SAMPLES} draws, found {k}; give a smaller K"
                 )
             draws = latin_hypercube(self.ranges, k, self.seed)
+        size = len(draws) * math.prod(len(v) for v in self.grid.values())
+        if size > MAX_SAMPLES:  # counted before a single sample is built
+            raise ConfigError(
+                f"{self.source}: expected at most {MAX_SAMPLES} samples (hand draws x "
+                f"[learning] grid points), found {size}; fewer draws or grid values"
+            )
         grid = [dict(zip(self.grid, combo, strict=True)) for combo in _product(self.grid)]
         return [d | g for d in draws for g in grid]
 
@@ -265,19 +271,7 @@ def load_spec(path: str | Path) -> StudySpec:
         The file is missing, not TOML, or a key, range or campaign field is wrong.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(
-            f"cannot read the study specification {p}: {exc.strerror}; "
-            "pass the path of a TOML file such as examples/tolerance.toml"
-        ) from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{p} is not UTF-8 text ({exc.reason}); save it as UTF-8") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p} is not valid TOML: {exc}; fix the syntax") from exc
+    data = read_toml(p, "the study specification", error=ConfigError)  # regular, bounded
     return StudySpec(data, str(p))
 
 

@@ -28,10 +28,12 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import campaign, loop, seeds
+from graspilc.atomicfile import check_target, written_together
 from graspilc.config import CampaignConfig, make_config
 from graspilc.errors import ConfigError, DataError, HandError
 from graspilc.hands.base import FINGERS, Hand, Reading
 from graspilc.lti import make_tf
+from graspilc.readfile import read_json
 from graspilc.store import Store
 
 __all__ = ["CAMERAS", "MAX_SIDE_PX", "AZIMUTH_OFFSET_DEG", "Film", "film_grasp"]
@@ -41,6 +43,8 @@ CAMERAS: tuple[str, ...] = ("finger", "hand")
 """Camera presets of :func:`film_grasp`."""
 MAX_SIDE_PX = 1920
 """Largest image side rendered (pixels)."""
+SIDECAR_LIMIT_BYTES = 256 << 20
+"""Largest film sidecar read back (bytes), to know it is one before it is replaced."""
 AZIMUTH_OFFSET_DEG = 180.0
 """The finger camera looks this far round from the object-to-pad direction (degrees):
 180 looks back along it, from behind the pad toward the object."""
@@ -249,6 +253,10 @@ def film_grasp(
     shown = finger or fingers[0]
     if shown not in fingers:
         raise ConfigError(f"finger: expected one of {', '.join(fingers)}, found {shown!r}")
+    sidecar = out.with_suffix(".json")
+    kept = [] if _is_film_sidecar(sidecar) else [sidecar]  # refused now, before filming
+    check_target(out, "film")
+    check_target(sidecar, "film sidecar", keep=sidecar in kept)
     hand: Any = campaign.make_hand(config, obj)  # a MujocoHand: the campaign ran on MuJoCo
     cam = _Camera(hand, shown, camera, width, height, every)
     models = [store.model(campaign_id, obj, f) for f in fingers]
@@ -293,41 +301,52 @@ def film_grasp(
         for f, it in zip(fingers, its, strict=True)
     }
     frame_s = np.array(cam.times) - t0
-    _write_film(
-        out,
-        cam.images,
-        frame_s,
-        trace,
-        shown,
-        every * hand.period_s,
-        f"{obj}, run {run}, iteration {iteration}",
-    )
     pad, body = hand.model.geom(f"{shown}_pad").id, hand.model.geom(hand.object.name).id
-    sidecar = out.with_suffix(".json")
-    sidecar.write_text(
-        json.dumps(
-            {
-                "campaign": campaign_id,
-                "object": obj,
-                "run": run,
-                "iteration": iteration,
-                "finger": shown,
-                "camera": aimed | {"width_px": width, "height_px": height},
-                "frame_time_s": frame_s.tolist(),
-                "trace": {f: {k: v.tolist() for k, v in d.items()} for f, d in trace.items()},
-                "replay_force_n": {f: log.force_n[i].tolist() for i, f in enumerate(fingers)},
-                "replay_max_deviation_n": deviation,
-                "last_frame_pixels": {
-                    "pad": int(np.count_nonzero(contact == pad)),
-                    "object": int(np.count_nonzero(contact == body)),
-                    "pad_touching_object": _touching(contact, pad, body),
-                },
+    sidecar_text = json.dumps(
+        {
+            "campaign": campaign_id,
+            "object": obj,
+            "run": run,
+            "iteration": iteration,
+            "finger": shown,
+            "camera": aimed | {"width_px": width, "height_px": height},
+            "frame_time_s": frame_s.tolist(),
+            "trace": {f: {k: v.tolist() for k, v in d.items()} for f, d in trace.items()},
+            "replay_force_n": {f: log.force_n[i].tolist() for i, f in enumerate(fingers)},
+            "replay_max_deviation_n": deviation,
+            "last_frame_pixels": {
+                "pad": int(np.count_nonzero(contact == pad)),
+                "object": int(np.count_nonzero(contact == body)),
+                "pad_touching_object": _touching(contact, pad, body),
             },
-            indent=1,
-        ),
-        encoding="utf-8",
+        },
+        indent=1,
     )
+    with written_together([sidecar, out], "film", keep=kept) as (staged_sidecar, staged):
+        _write_film(
+            staged,
+            cam.images,
+            frame_s,
+            trace,
+            shown,
+            every * hand.period_s,
+            f"{obj}, run {run}, iteration {iteration}",
+        )
+        staged_sidecar.write_text(sidecar_text, encoding="utf-8")
     return Film(out, sidecar, len(cam.images), deviation)
+
+
+def _is_film_sidecar(path: Path) -> bool:
+    """Whether ``path`` is a regular file holding a sidecar an earlier film wrote.
+
+    Such a file is replaced with its film; any other file of that name is the user's
+    (e.g. ``graspilc-calibration.json`` beside ``graspilc-calibration.gif``) and is kept.
+    """
+    try:
+        data = read_json(path, "film sidecar", limit_bytes=SIDECAR_LIMIT_BYTES)
+    except (DataError, OSError):
+        return False
+    return isinstance(data, dict) and {"replay_max_deviation_n", "frame_time_s"} <= set(data)
 
 
 def _touching(seg: npt.NDArray[np.int32], a: int, b: int) -> int:

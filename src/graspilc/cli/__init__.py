@@ -11,6 +11,7 @@ from typing import Any
 import typer
 
 from graspilc.cli import campaigns, design, figures, hand, identify, runs, study
+from graspilc.cli.options import BoundedCommand
 
 __all__ = ["app"]
 
@@ -66,21 +67,21 @@ app.add_typer(runs_app, name="runs")
 # The command tree, in the order `graspilc --help` lists it; each command's module says
 # what it does (design: a plant model; campaigns: grasps; runs: the store; figures:
 # pictures and pages; hand: the real hand and its emulators; study: tolerance studies).
-app.command()(design.reproduce)
-app.command()(campaigns.run)
-app.command()(design.design)
-app.command()(identify.identify)
-runs_app.command("list")(runs.runs_list)
-runs_app.command("show")(runs.runs_show)
-runs_app.command("delete")(runs.runs_delete)
-runs_app.command("export")(runs.runs_export)
-app.command()(figures.view)
-app.command()(figures.report)
-app.command("compare")(figures.compare_campaigns)
-app.command()(hand.ports)
-hand_app.command("check")(hand.hand_check)
-hand_app.command("calibrate")(hand.hand_calibrate)
-app.command()(hand.emulate)
-app.command()(design.simulate)
-app.command()(campaigns.floor)
-app.command()(study.study)
+app.command(cls=BoundedCommand)(design.reproduce)
+app.command(cls=BoundedCommand)(campaigns.run)
+app.command(cls=BoundedCommand)(design.design)
+app.command(cls=BoundedCommand)(identify.identify)
+runs_app.command("list", cls=BoundedCommand)(runs.runs_list)
+runs_app.command("show", cls=BoundedCommand)(runs.runs_show)
+runs_app.command("delete", cls=BoundedCommand)(runs.runs_delete)
+runs_app.command("export", cls=BoundedCommand)(runs.runs_export)
+app.command(cls=BoundedCommand)(figures.view)
+app.command(cls=BoundedCommand)(figures.report)
+app.command("compare", cls=BoundedCommand)(figures.compare_campaigns)
+app.command(cls=BoundedCommand)(hand.ports)
+hand_app.command("check", cls=BoundedCommand)(hand.hand_check)
+hand_app.command("calibrate", cls=BoundedCommand)(hand.hand_calibrate)
+app.command(cls=BoundedCommand)(hand.emulate)
+app.command(cls=BoundedCommand)(design.simulate)
+app.command(cls=BoundedCommand)(campaigns.floor)
+app.command(cls=BoundedCommand)(study.study)

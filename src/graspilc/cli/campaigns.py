@@ -85,8 +85,8 @@ def run(
 
     given = {
         "backend": backend,
-        "objects": names(object_),
-        "fingers": names(fingers),
+        "objects": names(object_, "--object"),
+        "fingers": names(fingers, "--fingers"),
         "runs": runs,
         "iterations": iterations,
         "law": law,
@@ -133,9 +133,18 @@ def run(
                     "give no other campaign option (only --iterations, to learn on, "
                     "and --port, for a serial campaign on another port)"
                 )
+            with Store(path, readonly=True) as ro:  # a refusal leaves the file as it was
+                cfg, _ = campaign.resumed_config(ro, resume_id, overrides.get("iterations"),
+                                                 overrides.get("port"))  # fmt: skip
+                who = ro.holder(resume_id)
+            if who is not None:
+                fail(
+                    f"campaign {resume_id} is running in another process ({who}); wait for "
+                    "it to finish, or stop it (Ctrl+C there) and resume it here"
+                )
             with (
                 Store(path, create=False) as db,
-                pool_for(db.campaign(resume_id).config["backend"], workers, scheduler) as pool,
+                pool_for(cfg.backend, workers, scheduler) as pool,
                 display,
             ):
                 campaign.resume(
@@ -276,7 +285,7 @@ def floor(
     from graspilc.store import DEFAULT_STORE_PATH, Store
 
     def job() -> list[dict[str, Any]]:
-        with Store(store or DEFAULT_STORE_PATH) as db:
+        with Store(store or DEFAULT_STORE_PATH, readonly=True) as db:  # a floor only reads
             names = object_ or db.campaign(campaign_id).config["objects"]
             out = []
             with Progress(console=err_console, disable=as_json) as bar:

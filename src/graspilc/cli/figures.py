@@ -64,9 +64,13 @@ def view(
         fail(f"--out: expected a folder for the frames, found the file {out}; give a folder")
 
     def job() -> list[Any]:
+        from graspilc.atomicfile import written_into
         from graspilc.hands.mujoco import render_grasp
 
-        return render_grasp(out, object_name, n_frames=frames)
+        # Every frame, or none: a Ctrl+C leaves no unreadable PNG, a link there is refused.
+        with written_into(Path(out), "frames") as stage:
+            names = [f.name for f in render_grasp(stage, object_name, n_frames=frames)]
+        return [Path(out) / n for n in names]
 
     files = run_or_fail(job)
     console.print(f"wrote {len(files)} frames to {out}/ (last: {files[-1].name})")

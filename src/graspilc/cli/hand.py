@@ -184,7 +184,11 @@ def emulate(
     )
     hand: Hand
     if backend == "bench":
+        from graspilc.hands.base import FINGERS
+
         names = [f.strip() for f in fingers.split(",") if f.strip()]
+        if not names or set(names) - set(FINGERS):
+            fail(f"--fingers: expected names among {', '.join(FINGERS)}, found {fingers!r}")
         hand = WeightBench(floats(weights, "--weights"), names, seed=seed)
     else:
         config = run_or_fail(

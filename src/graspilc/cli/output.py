@@ -18,11 +18,42 @@ from rich.markup import escape
 
 from graspilc.errors import GraspilcError
 
-__all__ = ["console", "err_console", "fail", "print_json", "run_or_fail"]
+__all__ = ["console", "err_console", "fail", "print_json", "run_or_fail", "safe", "usable_streams"]
 
 console = Console()
 
 err_console = Console(stderr=True)
+
+
+def safe(value: Any) -> str:
+    """A stored or typed string as rich prints it literally: no markup, no escape sequence.
+
+    Control characters (an ESC that would move the cursor or recolour the terminal,
+    a carriage return that would hide text) are shown as Python escapes (``\\x1b``) and
+    rich's ``[...]`` markup is escaped, so a store's strings print as they are.
+    """
+    text = "".join(
+        c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(value)
+    )
+    return escape(text)
+
+
+def usable_streams() -> None:
+    """Make stdout and stderr writable whatever the caller gave: closed, or not UTF-8.
+
+    A closed stream (``graspilc ... >&-``) writes nowhere instead of raising; one whose
+    encoding cannot write a character (``γ`` to ASCII) shows it escaped.
+    """
+    import os
+
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is None or getattr(stream, "closed", False):
+            setattr(sys, name, open(os.devnull, "w", encoding="utf-8"))  # noqa: SIM115
+        elif (getattr(stream, "encoding", "") or "").lower().replace("-", "") != "utf8":
+            reconfigure = getattr(stream, "reconfigure", None)
+            if reconfigure is not None:
+                reconfigure(errors="backslashreplace")
 
 
 def fail(message: str) -> None:

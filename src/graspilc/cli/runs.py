@@ -7,7 +7,7 @@ import json
 import typer
 
 from graspilc.cli.options import ID_HELP, STORE_HELP, open_store
-from graspilc.cli.output import console, fail, print_json, run_or_fail
+from graspilc.cli.output import console, fail, print_json, run_or_fail, safe
 
 __all__ = ["campaign_state", "runs_delete", "runs_export", "runs_list", "runs_show"]
 
@@ -43,9 +43,9 @@ def runs_list(
     for row in rows:
         table.add_row(
             str(row["id"]),
-            campaign_state(row["status"], row["process"]),
-            row["created"],
-            ", ".join(row["objects"]),
+            safe(campaign_state(row["status"], row["process"])),
+            safe(row["created"]),
+            safe(", ".join(map(str, row["objects"]))),
             f"{row['grasps_done']}/{row['grasps_planned']}",
         )
     console.print(table)
@@ -94,9 +94,9 @@ def runs_show(
         print_json(data)
         return
     console.print(
-        f"campaign {campaign.id}: {campaign_state(campaign.status, process)}, created "
-        f"{campaign.created} UTC, "
-        f"seed {campaign.seed}, graspilc {campaign.version}"
+        f"campaign {campaign.id}: {safe(campaign_state(campaign.status, process))}, created "
+        f"{safe(campaign.created)} UTC, seed {campaign.seed}, graspilc {safe(campaign.version)}",
+        highlight=False,
     )
     console.print_json(json.dumps(campaign.config))
     norms = Table(
@@ -112,8 +112,8 @@ def runs_show(
     )
     for s in stats:
         norms.add_row(
-            s.object,
-            s.finger,
+            safe(s.object),
+            safe(s.finger),
             str(s.iteration),
             str(s.runs),
             str(s.failed),
@@ -124,7 +124,13 @@ def runs_show(
     console.print(norms)
     stops = Table("object", "finger", "run", "iterations", "stop reason", title="runs")
     for r in runs:
-        stops.add_row(r.object, r.finger, str(r.run), str(r.iterations), r.stop_reason or "-")
+        stops.add_row(
+            safe(r.object),
+            safe(r.finger),
+            str(r.run),
+            str(r.iterations),
+            safe(r.stop_reason or "-"),
+        )
     console.print(stops)
 
 
@@ -143,10 +149,10 @@ def runs_delete(
             f"campaign {campaign_id} ({info.status}, created {info.created} UTC, "
             f"{info.grasps_done} grasps of {', '.join(info.objects) or 'no object'})"
         )
-        if not yes and not typer.confirm(f"delete {what} from {path}?"):
+        if not yes and not _confirmed(f"delete {safe(what)} from {safe(path)}?"):
             fail(f"not deleted: {what} is kept; give --yes to delete without asking")
         run_or_fail(lambda: db.delete_campaign(campaign_id))
-    console.print(f"deleted {what} from {path}", highlight=False, soft_wrap=True)
+    console.print(f"deleted {safe(what)} from {safe(path)}", highlight=False, soft_wrap=True)
 
 
 def runs_export(
@@ -171,4 +177,14 @@ def runs_export(
     default = f"campaign-{campaign_id}{suffix}.{format}"
     with open_store(store) as db:
         path = run_or_fail(lambda: export(db, campaign_id, out or default, format, what))
-    console.print(f"wrote {path}", highlight=False)
+    console.print(f"wrote {safe(path)}", highlight=False, soft_wrap=True)
+
+
+def _confirmed(question: str) -> bool:
+    """The user's yes or no; no answer (stdin at its end or closed) is a no."""
+    try:
+        return bool(typer.confirm(question))
+    except typer.Abort as exc:
+        if isinstance(exc.__context__, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        return False

@@ -25,6 +25,8 @@ from then on.
 from __future__ import annotations
 
 import json
+import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -34,9 +36,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from graspilc.atomicfile import written_atomically
 from graspilc.errors import DataError, HandError
 from graspilc.hands.base import FINGERS, Fault, Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force
+from graspilc.readfile import read_json
 
 __all__ = [
     "DEFAULT_CALIBRATION_PATH",
@@ -229,47 +233,143 @@ class Calibration:
     def save(self, path: str | Path = DEFAULT_CALIBRATION_PATH) -> Path:
         """Write the calibration as JSON; returns the path."""
         path = Path(path)
+        text = json.dumps(self.as_dict(), indent=2, allow_nan=False)
         try:
-            path.write_text(json.dumps(self.as_dict(), indent=2), encoding="utf-8")
+            with written_atomically(path, "calibration") as staged:  # never through a link
+                staged.write_text(text, encoding="utf-8")
         except OSError as exc:
-            raise HandError(f"cannot write the calibration {path}: {exc}; pass --out") from exc
+            raise HandError(f"{exc}; pass another --out") from exc
         return path
 
 
 def load_calibration(path: str | Path = DEFAULT_CALIBRATION_PATH) -> Calibration:
-    """Read a calibration written by :meth:`Calibration.save`.
+    """Read and validate a calibration written by :meth:`Calibration.save`.
+
+    The file must be a regular file of at most :data:`CALIBRATION_LIMIT_BYTES`; every
+    value is checked by name against its type and range (:data:`SPEC_RANGES`,
+    :data:`CURVE_RANGES`), and each curve must read below full scale at the smallest
+    count and above a tenth of it near the top, so a calibration that would read 0 N or
+    full scale whatever the pad feels is never used.
 
     Raises
     ------
     DataError
-        The file is missing, not a graspilc calibration, or of another format version.
+        The file is missing or not a regular file, not a graspilc calibration, of
+        another format version, or a value is missing, of the wrong type or out of range
+        (the message names it).
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if data.get("format") != FORMAT_VERSION or "fingers" not in data:
-            raise ValueError(f"format {data.get('format')!r}, expected {FORMAT_VERSION}")
-        spec = FsrSpec(**data["spec"])
-        curves = {}
-        for name, c in data["fingers"].items():
-            if name not in FINGERS:
-                raise ValueError(f"unknown finger {name!r}")
-            points = tuple(
-                Point(**{k: v for k, v in p.items() if k != "residual_n"}) for p in c["points"]
-            )
-            curves[name] = FingerCurve(name, c["a_n"], c["b"], points, c["linear_rms_n"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    data = read_json(path, "the calibration", CALIBRATION_LIMIT_BYTES)
+    where = f"calibration {path}"
+    if not isinstance(data, dict) or data.get("format") != FORMAT_VERSION:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise DataError(
-            f"expected a graspilc calibration in {path}, found {exc}; run "
-            "`graspilc hand calibrate --port P` again"
-        ) from exc
-    return Calibration(curves, spec, data.get("created", ""), data.get("source", ""),
-                       data.get("model", MODEL), data.get("meta", {}))  # fmt: skip
+            f"{where}: expected a graspilc calibration of format {FORMAT_VERSION}, found "
+            f"format {found!r}; run `graspilc hand calibrate --port P` again"
+        )
+    spec_data = _table(data, "spec", where)
+    unknown = sorted(set(spec_data) - set(SPEC_RANGES))
+    if unknown:
+        raise DataError(f"{where}: spec: unknown fields {unknown}; expected {list(SPEC_RANGES)}")
+    spec = FsrSpec(**{k: _number(spec_data, k, f"{where}: spec", *r) for k, r in SPEC_RANGES.items()
+                      if k in spec_data})  # fmt: skip
+    curves = {}
+    for name, c in _table(data, "fingers", where).items():
+        if name not in FINGERS:
+            raise DataError(f"{where}: unknown finger {name!r}; expected {', '.join(FINGERS)}")
+        if not isinstance(c, dict):
+            raise DataError(f"{where}: fingers.{name}: expected a table, found {c!r}")
+        at = f"{where}: fingers.{name}"
+        a, b, linear = (_number(c, k, at, *CURVE_RANGES[k]) for k in ("a_n", "b", "linear_rms_n"))
+        points = c.get("points")
+        if not isinstance(points, list) or len(points) > MAX_POINTS:
+            raise DataError(f"{at}.points: expected a list of at most {MAX_POINTS} points")
+        curve = FingerCurve(name, a, b, tuple(_point(p, f"{at}.points", spec) for p in points),
+                            linear)  # fmt: skip
+        _check_reads(curve, spec, at)
+        curves[name] = curve
+    text = {k: data.get(k, d) for k, d in (("created", ""), ("source", ""), ("model", MODEL))}
+    meta = data.get("meta", {})
+    if not all(isinstance(v, str) for v in text.values()) or not isinstance(meta, dict):
+        raise DataError(f"{where}: expected created, source and model as text, meta a table")
+    return Calibration(curves, spec, text["created"], text["source"], text["model"], meta)
+
+
+CALIBRATION_LIMIT_BYTES = 1 << 20
+"""Largest calibration file read (bytes); a real one is a few kilobytes."""
+MAX_POINTS = 1000
+"""Most weights a calibration curve may list."""
+SPEC_RANGES: dict[str, tuple[float, float, bool]] = {
+    "full_scale_n": (0.1, 1000.0, False),
+    "divider_ohm": (1.0, 1e8, False),
+    "resistance_at_full_scale_ohm": (1.0, 1e8, False),
+    "adc_bits": (8, 16, True),
+    "pad_area_mm2": (0.1, 1e4, False),
+    "conductance_exponent": (0.2, 5.0, False),
+}
+"""Accepted range of each field of a stored :class:`FsrSpec`: (low, high, integer)."""
+CURVE_RANGES: dict[str, tuple[float, float, bool]] = {
+    "a_n": (1e-9, 1e6, False),
+    "b": (0.3, 3.0, False),
+    "linear_rms_n": (0.0, 1e6, False),
+}
+"""Accepted range of each value of a stored curve (``b`` as :func:`fit_curve` refuses)."""
+
+
+def _table(data: dict[str, Any], key: str, where: str) -> dict[str, Any]:
+    value = data.get(key)
+    if not isinstance(value, dict):
+        raise DataError(f"{where}: expected a table {key!r}, found {value!r}")
+    return value
+
+
+def _number(data: dict[str, Any], key: str, where: str, low: float, high: float,
+            integer: bool = False) -> Any:  # fmt: skip
+    """``data[key]``, a finite number (an integer if asked) in ``low..high``, or a DataError."""
+    value = data.get(key)
+    kind = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kind):
+        raise DataError(
+            f"{where}.{key}: expected {'an integer' if integer else 'a number'} in "
+            f"{low:g}..{high:g}, found {value!r}"
+        )
+    if not (math.isfinite(value) and low <= value <= high):
+        raise DataError(f"{where}.{key}: expected {low:g}..{high:g}, found {value!r}")
+    return value if integer else float(value)
+
+
+def _point(p: Any, where: str, spec: FsrSpec) -> Point:
+    if not isinstance(p, dict):
+        raise DataError(f"{where}: expected a table per point, found {p!r}")
+    big = 1e6
+    return Point(
+        _number(p, "force_n", where, 0.0, big),
+        _number(p, "counts_mean", where, 0.0, spec.max_counts),
+        _number(p, "counts_std", where, 0.0, spec.max_counts),
+        _number(p, "fitted_n", where, -big, big),
+        _number(p, "datasheet_n", where, -big, big),
+    )
+
+
+def _check_reads(curve: FingerCurve, spec: FsrSpec, where: str) -> None:
+    """Refuse a curve that reads full scale at 1 count, or a tenth of it at most near the top."""
+    low, high = curve.force_n([1, spec.max_counts - 1], spec)
+    if not (low < spec.full_scale_n and high > 0.1 * spec.full_scale_n):
+        raise DataError(
+            f"{where}: the curve a_n = {curve.a_n:g}, b = {curve.b:g} reads {low:.3g} N at 1 "
+            f"count and {high:.3g} N at {spec.max_counts - 1} counts: expected below full "
+            f"scale ({spec.full_scale_n:g} N) and above a tenth of it; this curve would read "
+            "nonsense: run `graspilc hand calibrate --port P` again"
+        )
 
 
 def default_calibration() -> Calibration | None:
-    """The calibration in the current folder, if ``graspilc hand calibrate`` wrote one."""
-    return load_calibration() if DEFAULT_CALIBRATION_PATH.is_file() else None
+    """The calibration in the current folder, if ``graspilc hand calibrate`` wrote one.
+
+    Anything at that name (a folder, a FIFO, a broken link) is read and refused, never
+    ignored: a serial campaign must not run on the datasheet's curve by mistake.
+    """
+    return load_calibration() if os.path.lexists(DEFAULT_CALIBRATION_PATH) else None
 
 
 Place = Callable[[str, float], None]

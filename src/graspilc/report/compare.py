@@ -29,6 +29,7 @@ import matplotlib.style
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from graspilc.atomicfile import written_into
 from graspilc.errors import DataError, StoreError
 from graspilc.report.plotting import (
     STYLE,
@@ -69,12 +70,12 @@ def parse_ref(text: str, default_store: str | Path | None = None) -> CampaignRef
     """
     path, sep, ident = text.rpartition(":")
     store = Path(path) if sep else Path(default_store or DEFAULT_STORE_PATH)
-    try:
-        return CampaignRef(store, int(ident))
-    except ValueError:
+    if not (ident.isascii() and ident.isdigit() and 1 <= int(ident) <= 2**63 - 1):
         raise DataError(
-            f"campaign: expected ID or PATH:ID such as 3 or runs.sqlite:3, found {text!r}"
-        ) from None
+            f"campaign: expected ID or PATH:ID such as 3 or runs.sqlite:3 (an ID of 1 to "
+            f"{2**63 - 1}), found {text!r}"
+        )
+    return CampaignRef(store, int(ident))
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ def compare(refs: Sequence[CampaignRef]) -> Comparison:
         )
     entries = []
     for k, ref in enumerate(refs):
-        with Store(ref.store, create=False) as store:
+        with Store(ref.store, readonly=True) as store:  # a comparison only reads
             info, stats = store.campaign(ref.id), store.iteration_stats(ref.id)
         if not stats:
             raise DataError(
@@ -257,78 +258,80 @@ def write_comparison(c: Comparison, out_dir: str | Path) -> Path:
     folder = Path(out_dir)
     e = html.escape
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        stems = []
-        with matplotlib.style.context(STYLE):
-            for obj, finger in c.pairs:
-                data: Sidecar = {}
-                fig = _error_norm_figure(c, obj, finger, data)
-                stem = f"compare_error_norm_{slug(obj)}_{slug(finger)}"
-                save_figure(fig, folder, stem, data)
-                stems.append(stem)
-            data = {}
-            save_figure(_converged_figure(c, data), folder, "compare_converged", data)
-            stems.append("compare_converged")
-        numbers = c.as_dict()
-        rows = [
-            [
-                pair["object"],
-                pair["finger"],
-                name,
-                s["iteration"],
-                s["runs"],
-                s["mean"],
-                s["min"],
-                s["max"],
-            ]
-            for pair in numbers["pairs"]
-            for name, v in pair["campaigns"].items()
-            if (s := v["converged"]) is not None
-        ]
-        parts = [
-            "<!DOCTYPE html>",
-            '<html lang="en"><head><meta charset="utf-8">',
-            f"<title>graspilc comparison</title><style>{CSS}</style></head><body>",
-            "<h1>graspilc: campaigns compared</h1>",
-            html_table(
-                ["name", "campaign", "status", "created"],
-                [[x.name, x.ref.label, x.info.status, x.info.created] for x in c.entries],
-                "campaign-table",
-                numeric=[False] * 4,
-            ),
-            '<h2 id="differing">Settings that differ</h2>',
-            html_table(
-                ["setting", *(x.name for x in c.entries)],
-                [[k, *(format_setting(v) for v in vs)] for k, vs in c.differing.items()],
-                "differing-table",
-                numeric=[False] * (1 + len(c.entries)),
-            ),
-            '<h2 id="converged">Converged error</h2>',
-            html_table(
+        with written_into(folder, "comparison") as stage:  # whole, or as it was
+            stems = []
+            with matplotlib.style.context(STYLE):
+                for obj, finger in c.pairs:
+                    data: Sidecar = {}
+                    fig = _error_norm_figure(c, obj, finger, data)
+                    stem = f"compare_error_norm_{slug(obj)}_{slug(finger)}"
+                    save_figure(fig, stage, stem, data)
+                    stems.append(stem)
+                data = {}
+                save_figure(_converged_figure(c, data), stage, "compare_converged", data)
+                stems.append("compare_converged")
+            numbers = c.as_dict()
+            rows = [
                 [
-                    "object",
-                    "finger",
-                    "campaign",
-                    "iteration",
-                    "runs ok",
-                    "mean (N)",
-                    "min (N)",
-                    "max (N)",
-                ],
-                rows,
-                "converged-table",
-            ),
-        ]
-        for stem in stems:
-            parts.append(
-                f'<figure id="{e(stem)}"><a href="{e(stem)}.svg"><img src="{e(stem)}.png" '
-                f'alt="{e(stem)}"></a><figcaption>{e(stem.replace("_", " "))} '
-                f'(<a href="{e(stem)}.svg">SVG</a>, <a href="{e(stem)}.json">data</a>)'
-                "</figcaption></figure>"
-            )
-        parts.append("</body></html>")
+                    pair["object"],
+                    pair["finger"],
+                    name,
+                    s["iteration"],
+                    s["runs"],
+                    s["mean"],
+                    s["min"],
+                    s["max"],
+                ]
+                for pair in numbers["pairs"]
+                for name, v in pair["campaigns"].items()
+                if (s := v["converged"]) is not None
+            ]
+            parts = [
+                "<!DOCTYPE html>",
+                '<html lang="en"><head><meta charset="utf-8">',
+                f"<title>graspilc comparison</title><style>{CSS}</style></head><body>",
+                "<h1>graspilc: campaigns compared</h1>",
+                html_table(
+                    ["name", "campaign", "status", "created"],
+                    [[x.name, x.ref.label, x.info.status, x.info.created] for x in c.entries],
+                    "campaign-table",
+                    numeric=[False] * 4,
+                ),
+                '<h2 id="differing">Settings that differ</h2>',
+                html_table(
+                    ["setting", *(x.name for x in c.entries)],
+                    [[k, *(format_setting(v) for v in vs)] for k, vs in c.differing.items()],
+                    "differing-table",
+                    numeric=[False] * (1 + len(c.entries)),
+                ),
+                '<h2 id="converged">Converged error</h2>',
+                html_table(
+                    [
+                        "object",
+                        "finger",
+                        "campaign",
+                        "iteration",
+                        "runs ok",
+                        "mean (N)",
+                        "min (N)",
+                        "max (N)",
+                    ],
+                    rows,
+                    "converged-table",
+                ),
+            ]
+            for stem in stems:
+                parts.append(
+                    f'<figure id="{e(stem)}"><a href="{e(stem)}.svg"><img src="{e(stem)}.png" '
+                    f'alt="{e(stem)}"></a><figcaption>{e(stem.replace("_", " "))} '
+                    f'(<a href="{e(stem)}.svg">SVG</a>, <a href="{e(stem)}.json">data</a>)'
+                    "</figcaption></figure>"
+                )
+            parts.append("</body></html>")
+            (stage / "index.html").write_text("\n".join(parts) + "\n", encoding="utf-8")
         page = folder / "index.html"
-        page.write_text("\n".join(parts) + "\n", encoding="utf-8")
+    except StoreError:
+        raise
     except OSError as exc:
         raise StoreError(
             f"cannot write the comparison into {folder}: {exc}; pass a writable folder (--out DIR)"

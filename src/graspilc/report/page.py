@@ -56,6 +56,7 @@ import numpy as np
 import numpy.typing as npt
 from matplotlib.figure import Figure
 
+from graspilc.atomicfile import written_into
 from graspilc.errors import GraspilcError, StoreError
 from graspilc.report.data import FigureFile, Pair, Report, collect, note_missing
 from graspilc.report.design_figures import bode_figure, convergence_figure, fit_figure, loop_figure
@@ -308,11 +309,13 @@ def write_report(store: Store, campaign_id: int, out_dir: str | Path) -> Path:
     note_missing(report)
     folder = Path(out_dir)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with matplotlib.style.context(STYLE):
-            _draw(report, folder)
+        with written_into(folder, "report") as stage:  # whole, or the folder as it was
+            with matplotlib.style.context(STYLE):
+                _draw(report, stage)
+            (stage / "index.html").write_text(_page(report), encoding="utf-8")
         page = folder / "index.html"
-        page.write_text(_page(report), encoding="utf-8")
+    except StoreError:
+        raise
     except OSError as exc:
         raise StoreError(
             f"cannot write the report into {folder}: {exc}; pass a writable folder (--out DIR)"

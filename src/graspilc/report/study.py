@@ -14,6 +14,7 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
+from graspilc.atomicfile import written_into
 from graspilc.errors import StoreError
 from graspilc.report.plotting import save_figure
 from graspilc.store import Store
@@ -86,12 +87,14 @@ def write_study_report(store: Store, study_id: int, out_dir: str | Path) -> Path
     out = study_result(store, study_id)
     folder = Path(out_dir)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        save_figure(spread_figure(out), folder, "spread", None, dpi=120)
-        if out["varied"]:
-            save_figure(sensitivity_figure(out), folder, "sensitivity", None, dpi=120)
+        with written_into(folder, "study report") as stage:  # whole, or the folder as it was
+            save_figure(spread_figure(out), stage, "spread", None, dpi=120)
+            if out["varied"]:
+                save_figure(sensitivity_figure(out), stage, "sensitivity", None, dpi=120)
+            (stage / "index.html").write_text(_page(out), encoding="utf-8")
         page = folder / "index.html"
-        page.write_text(_page(out), encoding="utf-8")
+    except StoreError:
+        raise
     except OSError as exc:
         raise StoreError(f"cannot write the study report into {folder}: {exc}") from exc
     return page

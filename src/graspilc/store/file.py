@@ -11,11 +11,13 @@ time run a campaign (:class:`CampaignLock`).
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import functools
 import os
 import socket
 import sqlite3
+import stat
 import time
 from collections.abc import Callable
 from contextlib import closing, suppress
@@ -248,11 +250,58 @@ class CampaignLock:
         self.campaign_id = campaign_id
         self._fd: int | None = None
 
-    def holder(self) -> str | None:
-        """Who holds the lock (pid, host, since), or None if no live process does."""
+    def _open(self, flags: int) -> int | None:
+        """The lock file, opened without following a link and without blocking.
+
+        Returns None if there is none. Raises a StoreError if something other than a
+        regular file of one name sits there (a link, FIFO, device, a hard link to
+        another file): a lock file is never followed nor written through.
+        """
         try:
-            fd = os.open(self.path, os.O_RDONLY)
+            fd = os.open(self.path, flags | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            if exc.errno != errno.ELOOP:
+                raise
+            raise self._not_a_lock("a symbolic link") from None
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+            os.close(fd)
+            kind = "a hard link to another file" if stat.S_ISREG(info.st_mode) else (
+                "a FIFO" if stat.S_ISFIFO(info.st_mode) else "not a regular file"
+            )  # fmt: skip
+            raise self._not_a_lock(kind)
+        return fd
+
+    def _create_or_open(self) -> int | None:
+        """The lock file created exclusively, or the existing one (a holder's, or a dead one's)."""
+        flags = os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+        try:
+            return os.open(self.path, flags, 0o644)
+        except FileExistsError:
+            return self._open(os.O_RDWR)
+
+    def _not_a_lock(self, kind: str) -> StoreError:
+        return StoreError(
+            f"the lock file {self.path} of campaign {self.campaign_id} is {kind}, not a lock "
+            "graspilc made; nothing was written through it: remove it "
+            f"(rm '{self.path}') if no campaign is running, then try again"
+        )
+
+    def holder(self) -> str | None:
+        """Who holds the lock (pid, host, since), or None if no live process does.
+
+        A lock file that is not a regular file (a link, a FIFO) is reported as its
+        holder, so the campaign is never taken for a killed one.
+        """
+        try:
+            fd = self._open(os.O_RDONLY)
+        except StoreError as exc:
+            return f"unknown: {exc}"
         except OSError:
+            return None
+        if fd is None:
             return None
         try:
             try:
@@ -265,10 +314,16 @@ class CampaignLock:
             os.close(fd)
 
     def acquire(self, patience_s: float = 1.0) -> None:
-        """Take the lock, or raise a StoreError naming the process that runs the campaign."""
+        """Take the lock, or raise a StoreError naming the process that runs the campaign.
+
+        The lock file is created exclusively (``O_CREAT | O_EXCL | O_NOFOLLOW``); one
+        left by a killed process is taken over only if it is a regular file of one link.
+        """
         deadline = time.monotonic() + patience_s
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = self._create_or_open()
+            if fd is None:
+                continue  # removed between the two: create it again
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -282,7 +337,11 @@ class CampaignLock:
                     "time: wait for it to finish, or stop it (Ctrl+C there) and resume it "
                     "here"
                 ) from None
-            if os.path.exists(self.path) and os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+            try:
+                same = os.lstat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
                 break
             os.close(fd)  # the file was removed by the holder that released it: retry
         os.ftruncate(fd, 0)
@@ -313,10 +372,11 @@ def inspect_existing(path: Path) -> bool:
     """
     if path.is_dir():
         raise StoreError(f"{path} is a folder: expected a store file; pass a file path")
-    if not path.exists() or path.stat().st_size == 0:
+    if not path.exists():
         return True
-    with path.open("rb") as file:
-        header = file.read(100)
+    header = _header(path)
+    if not header:
+        return True
     if len(header) < 100 or not header.startswith(_SQLITE_MAGIC):
         raise StoreError(
             f"{path} is not a graspilc store: expected a SQLite database, found a file of "
@@ -353,6 +413,25 @@ def inspect_existing(path: Path) -> bool:
             "the store is damaged, restore it from a backup"
         )
     return False
+
+
+def _header(path: Path) -> bytes:
+    """The first 100 bytes of a regular file; a FIFO or a device is refused without blocking."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | os.O_NOCTTY)
+    except OSError as exc:
+        raise StoreError(f"cannot read the store {path}: {exc.strerror or exc}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise StoreError(
+                f"{path} is not a graspilc store: expected a regular file, found "
+                f"{'a FIFO' if stat.S_ISFIFO(mode) else 'a device or socket'}; pass the "
+                "path of a store, or a new path to create one"
+            )
+        return os.pread(fd, 100, 0)
+    finally:
+        os.close(fd)
 
 
 def connect(path: Path, *, readonly: bool) -> sqlite3.Connection:

@@ -11,7 +11,6 @@ answers all of it and stays byte for byte as it was.
 from __future__ import annotations
 
 import csv
-import json
 import sqlite3
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy.typing as npt
 
 from graspilc.atomicfile import written_atomically
 from graspilc.errors import StoreError
+from graspilc.readfile import parse_json
 from graspilc.store.file import CampaignLock, translate_sqlite_errors
 from graspilc.store.records import (
     ARRAY_FIELDS,
@@ -43,7 +43,13 @@ __all__ = [
     "EXPORT_UNITS",
     "EXPORT_COLUMNS",
     "StoreQueries",
+    "MAX_STORED_INDEX",
 ]
+
+MAX_STORED_INDEX = 100_000
+"""Largest run or iteration index read from a store: a campaign has at most 1000 of each;
+an index beyond this one is a damaged or altered store, refused before anything is sized
+by it (a report's axes, a .mat export's arrays)."""
 
 EXPORT_UNITS: dict[str, str] = {
     "time_s": "time_s",
@@ -125,16 +131,31 @@ class StoreQueries:
                     id=cid,
                     created=created,
                     status=status,
-                    config=json.loads(config),
+                    config=self._json(config, f"campaign {cid}'s configuration"),
                     seed=seed,
                     version=version,
                     objects=tuple(dict.fromkeys(o for (o,) in objects)),
                     iterations_done=done,
                     grasps_done=grasps,
-                    grasps_planned=_planned(json.loads(config)),
+                    grasps_planned=_planned(self._json(config, f"campaign {cid}'s configuration")),
                 )
             )
         return result
+
+    def _json(self, text: Any, what: str) -> dict[str, Any]:
+        """A stored JSON mapping, or a StoreError saying the store is damaged (never a crash)."""
+        try:
+            value = parse_json(text, what, StoreError) if isinstance(text, str) else None
+        except StoreError as exc:
+            raise StoreError(
+                f"the store {self.path} is damaged: {exc}; restore it from a backup"
+            ) from None
+        if not isinstance(value, dict):
+            raise StoreError(
+                f"the store {self.path} is damaged: {what} is not a JSON table (found "
+                f"{str(text)[:40]!r}); restore it from a backup"
+            )
+        return value
 
     def _require_campaign(self, campaign_id: int) -> None:
         found = self._conn.execute("SELECT 1 FROM campaigns WHERE id = ?", (campaign_id,))
@@ -163,7 +184,7 @@ class StoreQueries:
             den=decode_array(den),
             dt=dt,
             theta=decode_array(theta),
-            fit=json.loads(fit),
+            fit=self._json(fit, f"the model fit of {object}, {finger}"),
             u=decode_array(u),
             y=decode_array(y),
         )
@@ -188,7 +209,7 @@ class StoreQueries:
             L=tf("l"),
             T=tf("t"),
             dt=values["dt"],
-            checks=json.loads(values["checks"]),
+            checks=self._json(values["checks"], f"the design checks of {object}, {finger}"),
         )
 
     # --- learning runs and their resume state ---------------------------------------
@@ -244,7 +265,7 @@ class StoreQueries:
             memory_iteration=memory_iteration,
             feedforward=feedforward,
             error=error,
-            guard=json.loads(guard),
+            guard=self._json(guard, f"the guard of run {run} of {object}, {finger}"),
             stop_reason=stop_reason,
         )
 
@@ -275,6 +296,12 @@ class StoreQueries:
             (campaign_id,),
         )
         for obj, finger, run, iteration, status, note, saved, n, *blobs in rows:
+            if not (0 <= run <= MAX_STORED_INDEX and 0 <= iteration <= MAX_STORED_INDEX):
+                raise StoreError(
+                    f"the store {self.path} is damaged: campaign {campaign_id} holds run "
+                    f"{run}, iteration {iteration} of {obj}, {finger}; expected indices of "
+                    f"0 to {MAX_STORED_INDEX}; restore it from a backup"
+                )
             arrays = {name: decode_array(b, n) for name, b in zip(ARRAY_FIELDS, blobs, strict=True)}
             yield Iteration(
                 obj, finger, run, iteration, **arrays, status=status, note=note, saved=saved
@@ -362,9 +389,12 @@ class StoreQueries:
                     sid,
                     created,
                     name,
-                    json.loads(spec),
+                    self._json(spec, f"study {sid}'s specification"),
                     version,
-                    tuple(StudySample(k, c, json.loads(p), n) for k, c, p, n in samples),
+                    tuple(
+                        StudySample(k, c, self._json(p, f"study {sid}, sample {k}"), n)
+                        for k, c, p, n in samples
+                    ),
                 )
             )
         return out
