@@ -19,8 +19,10 @@ import math
 import os
 import shutil
 import signal
+import socket
 import sqlite3
 import stat
+import subprocess
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +39,7 @@ from graspilc.hands.calibration import (
     load_calibration,
 )
 from graspilc.readfile import MAX_DEPTH, read_json, read_text
+from graspilc.store import Store
 from graspilc.store.file import CampaignLock
 
 runner = CliRunner()
@@ -218,6 +221,21 @@ def big_file(d: Path) -> list[str]:
 
 
 SERIAL = ["run", "--backend", "serial", "--object", "spool"]
+LISTENING: list[socket.socket] = []  # servers kept open while their case runs
+
+
+def silent_server(d: Path) -> list[str]:
+    """A server that accepts and never answers (as an HTTP server waits for a request)."""
+    server = socket.create_server(("127.0.0.1", 0))
+    LISTENING.append(server)
+    return ["run", "--backend", "lti", "--scheduler", f"tcp://127.0.0.1:{server.getsockname()[1]}"]
+
+
+def closed_port(d: Path) -> list[str]:
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        port = server.getsockname()[1]
+    return ["study", "x.toml", "--scheduler", f"tcp://127.0.0.1:{port}"]
+
 
 CASES = [
     # --- write: never through a link, never over a device or a FIFO ---
@@ -255,6 +273,12 @@ CASES = [
                                                   ["run", "--config", str(d / "c.toml")])[1],
          says=("UTF-8",)),
     Case("read", "identify log is a FIFO", fifo_as("identify"), says=("FIFO",)),
+    Case("read", "identify log sampled every 1e306 s",
+         file_with("l.csv", "time_s,servo_deg,force_n\n0,1,0\n1e306,2,1\n2e306,3,2\n", "identify"),
+         says=("sample period",)),
+    Case("read", "identify log sampled every 1e-300 s",
+         file_with("l.csv", "time_s,servo_deg,force_n\n0,1,0\n1e-300,2,1\n2e-300,3,2\n",
+                   "identify"), says=("sample period",)),
     Case("read", "identify log is /dev/zero", lambda d: ["identify", "/dev/zero"],
          says=("character device",)),
     Case("read", "study spec is a FIFO", fifo_as("study"), says=("FIFO",)),
@@ -353,6 +377,10 @@ CASES = [
     Case("nowrite", "compare reads a rollback-journal store", compare_rollback, code=0),
     Case("nowrite", "a refused resume of a rollback-journal store", resume_refused,
          says=("iterations",)),
+    # --- network: a wrong --scheduler fails within seconds ---
+    Case("network", "--scheduler is a server that never answers", silent_server,
+         says=("sent no Dask handshake",)),
+    Case("network", "--scheduler is a closed port", closed_port, says=("cannot reach",)),
     Case("nowrite", "runs delete with stdin at its end",
          lambda d: ["runs", "delete", "1", *store_args(d)], stdin="", says=("not deleted",)),
 ]  # fmt: skip
@@ -622,3 +650,24 @@ def test_read_text_refuses_a_file_that_grows_past_its_limit_and_a_device(tmp_pat
         read_text(small, "a file", 9)
     with pytest.raises(DataError, match="character device"):
         read_json("/dev/zero", "a file")
+
+
+# --- SIGTERM and SIGHUP end a campaign as Ctrl+C does ---------------------------------
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM], ids=["SIGTERM"])  # SIGHUP: same handler
+def test_a_terminated_campaign_releases_its_lock_and_closes_its_store(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    from test_store_safety import long_campaign, wait_for_grasps
+
+    path = tmp_path / "s.sqlite"
+    child = long_campaign(path, stderr=subprocess.PIPE)
+    wait_for_grasps(child, path, 2)
+    child.send_signal(sig)
+    _, err = child.communicate(timeout=60)
+    assert child.returncode == 130, err
+    assert "--resume 1" in " ".join(err.split())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.sqlite"]  # no lock, -wal, -shm
+    with Store(path, readonly=True) as db:
+        assert db.campaign(1).status == "interrupted" and db.holder(1) is None

@@ -130,7 +130,7 @@ def test_csv_messages_name_the_file_lines_and_refuse_contradictions(tmp_path):
         load_csv(write(tmp_path, "sample,u,y\n0,1,2\n1,2,3\n"), dt=-1)
     binary = tmp_path / "log.bin"
     binary.write_bytes(b"time_s,servo,force\n\xff\xfe\x00")
-    with pytest.raises(DataError, match="not a UTF-8 text file"):
+    with pytest.raises(DataError, match="not UTF-8 text"):
         load_csv(binary)
 
 

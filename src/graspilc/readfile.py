@@ -121,8 +121,8 @@ def read_text(
         return data.decode(encoding)
     except UnicodeDecodeError as exc:
         raise error(
-            f"{os.fspath(path)} is not a UTF-8 text file (byte {exc.start}: "
-            f"{data[exc.start : exc.start + 1]!r}); {what} must be UTF-8 text: save it as UTF-8"
+            f"{os.fspath(path)} is not UTF-8 text (byte {exc.start}: "
+            f"{data[exc.start : exc.start + 1]!r}); {what} must be UTF-8: save it as UTF-8"
         ) from None
 
 

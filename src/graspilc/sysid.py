@@ -55,6 +55,8 @@ SERVO_COLUMNS = ("servo_deg", "servo", "position_deg", "position", "u")
 FORCE_COLUMNS = ("force_n", "force", "y")
 LOG_LIMIT_BYTES = 64 << 20
 """Largest log read (bytes): about two million rows, hours at the board's period."""
+PERIOD_RANGE_S = (1e-4, 10.0)
+"""Sample periods a log may have (s): 10 kHz to one sample in 10 s."""
 
 
 @dataclass(frozen=True)
@@ -491,5 +493,10 @@ def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
         if np.any(steps != 1):
             raise DataError(f"{p}: expected consecutive sample indices, found a gap or repeat")
         period = SAMPLE_PERIOD_S if dt is None else dt
+    if not PERIOD_RANGE_S[0] <= period <= PERIOD_RANGE_S[1]:
+        raise DataError(
+            f"{p}: expected a sample period of {PERIOD_RANGE_S[0]:g} to {PERIOD_RANGE_S[1]:g} s, "
+            f"found {period:.4g} s; check the time column's unit (seconds)"
+        )
     assumed = i_time is None and dt is None
     return GraspLog(servo_deg=data[:, 1], force_n=data[:, 2], dt=period, dt_assumed=assumed)

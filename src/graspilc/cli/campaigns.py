@@ -76,6 +76,7 @@ def run(
     ),
 ) -> None:
     """Run a learning campaign: identify, design, and learn over grasps, for each object."""
+    check_pool_options(workers, scheduler)  # first: a wrong address fails in seconds
     from rich.table import Table
 
     from graspilc import campaign
@@ -100,7 +101,6 @@ def run(
         "port": port,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
-    check_pool_options(workers, scheduler)
     if no_filter:
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")

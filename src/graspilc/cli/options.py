@@ -162,6 +162,25 @@ VALUE_BOUNDS: dict[str, tuple[float, float, str]] = {
 """Range of float options, by parameter name, in the option's unit; every float, named
 here or not, must be finite."""
 
+CHECKED_BY_CONFIG: dict[str, frozenset[str]] = {
+    "run": frozenset(
+        (
+            "runs",
+            "iterations",
+            "gain",
+            "cutoff_hz",
+            "decay_from",
+            "reference_n",
+            "noise_n",
+            "converge_tol",
+            "seed",
+        )
+    ),
+}
+"""Options a command hands to its validated campaign configuration
+(:class:`graspilc.config.CampaignConfig`), which names the field and its range: here
+they are held to ASCII digits only."""
+
 
 _INT = re.compile(r"[+-]?[0-9]+")
 _FLOAT = re.compile(r"[+-]?(([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?|nan|inf|infinity)", re.I)
@@ -190,6 +209,8 @@ def bounded(param: Any, kind: type) -> Any:
                 what = "an integer" if kind is int else "a finite number"
                 fail(f"{shown}: expected {what} in ASCII digits, found {text!r}")
         out = process(ctx, value)
+        if param.name in CHECKED_BY_CONFIG.get(ctx.command.name, ()):
+            return out
         table: dict[str, Any] = COUNT_BOUNDS if kind is int else VALUE_BOUNDS
         wide = (-INT64_MAX - 1, INT64_MAX, "") if kind is int else (-math.inf, math.inf, "")
         low, high, *unit = table.get(
@@ -223,7 +244,8 @@ class BoundedCommand(typer.core.TyperCommand):
     def invoke(self, ctx: Any) -> Any:
         usable_streams()
         try:
-            return super().invoke(ctx)
+            with _terminate_as_interrupt():
+                return super().invoke(ctx)
         except KeyboardInterrupt:
             sys.stderr.write(
                 f"interrupted: {ctx.command_path} stopped; no file was left half-written\n"
@@ -232,6 +254,32 @@ class BoundedCommand(typer.core.TyperCommand):
         except BrokenPipeError:
             _quiet_stdout()
             raise typer.Exit(141) from None
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Any:
+    """SIGTERM and SIGHUP end a command as Ctrl+C does: every ``finally`` runs.
+
+    So a campaign stopped by ``kill`` or a closed terminal releases its lock and closes
+    its store (no lock file, WAL or shared-memory file left) and says how to resume.
+    Signals whose handler someone else set are left alone.
+    """
+    import signal
+    import threading
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    taken = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            if signal.getsignal(sig) == signal.SIG_DFL:
+                taken[sig] = signal.signal(sig, interrupt)
+    try:
+        yield
+    finally:
+        for sig, old in taken.items():
+            signal.signal(sig, old)
 
 
 def _quiet_stdout() -> None:

@@ -33,6 +33,56 @@ def check_pool_options(workers: int | None, scheduler: str | None) -> None:
             f"give --workers or --scheduler, not both (found --workers {workers} and "
             f"--scheduler {scheduler}): a cluster's workers are started with `dask worker`"
         )
+    if scheduler is not None:
+        probe_scheduler(scheduler)
+
+
+PROBE_TIMEOUT_S = 3.0
+"""How long --scheduler's address may take to accept a connection and greet (s)."""
+
+
+def probe_scheduler(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """Exit 2 within ``timeout_s`` unless a Dask scheduler seems to listen at ``address``.
+
+    Dask's client waits without a limit on a server that accepts but never answers (an
+    HTTP server) and retries a closed port for its whole timeout. A scheduler writes its
+    handshake as soon as it accepts a connection (``distributed.comm.core.Listener``), so
+    a TCP address that stays silent is not one; ``tls://`` waits for the client's hello,
+    so only its connection is checked.
+    """
+    import socket
+    from urllib.parse import urlsplit
+
+    scheme, _, rest = address.rpartition("://")
+    if scheme not in ("", "tcp", "tls"):
+        return  # another transport (ucx, inproc): Dask's own checks
+    parts = urlsplit(f"//{rest}")
+    try:
+        host, port = parts.hostname or "localhost", parts.port or 8786
+    except ValueError:
+        fail(f"--scheduler: expected tcp://HOST:PORT, found {address!r}")
+    try:
+        conn = socket.create_connection((host, port), timeout=timeout_s)
+    except OSError as exc:
+        fail(
+            f"--scheduler: cannot reach a Dask scheduler at {address!r} within {timeout_s:g} s "
+            f"({exc.strerror or exc}); start one with `dask scheduler`, workers with `dask "
+            "worker ADDRESS`, and pass the address it prints (tcp://HOST:8786)"
+        )
+    with conn:
+        if scheme == "tls":
+            return
+        conn.settimeout(timeout_s)
+        try:
+            greeted = conn.recv(1, socket.MSG_PEEK)
+        except OSError:
+            greeted = b""
+    if not greeted:
+        fail(
+            f"--scheduler: {address!r} accepted a connection but sent no Dask handshake within "
+            f"{timeout_s:g} s: it is not a Dask scheduler (a web server?); pass the address "
+            "`dask scheduler` prints (tcp://HOST:8786)"
+        )
 
 
 def grasp_progress(disable: bool) -> tuple[Any, Callable[[str, int, int, int, int], None]]:

@@ -32,10 +32,10 @@ def study(
     as_json: bool = typer.Option(False, "--json", help="Print every sample and the analysis."),
 ) -> None:
     """Tolerance study: the campaign on many builds of the hand; spread, and what moves it."""
+    check_pool_options(workers, scheduler)  # first: a wrong address fails in seconds
     from graspilc.store import DEFAULT_STORE_PATH, Store
     from graspilc.tolerance import load_spec, prepare, run_study, study_result
 
-    check_pool_options(workers, scheduler)
     progress, tick = grasp_progress(as_json)
     path = store or DEFAULT_STORE_PATH
 
