@@ -655,6 +655,7 @@ def test_read_text_refuses_a_file_that_grows_past_its_limit_and_a_device(tmp_pat
 # --- SIGTERM and SIGHUP end a campaign as Ctrl+C does ---------------------------------
 
 
+@pytest.mark.slow  # a real campaign in its own process: ~30 s of start-up under load
 @pytest.mark.parametrize("sig", [signal.SIGTERM], ids=["SIGTERM"])  # SIGHUP: same handler
 def test_a_terminated_campaign_releases_its_lock_and_closes_its_store(
     tmp_path: Path, sig: signal.Signals
