@@ -37,6 +37,7 @@ import scipy.signal
 from graspilc.errors import DataError, IdentificationError
 from graspilc.lti import make_tf
 from graspilc.objects import SAMPLE_PERIOD_S
+from graspilc.readfile import read_text
 
 __all__ = [
     "FitMode",
@@ -71,6 +72,10 @@ TIME_COLUMNS = ("time_s", "time", "t")
 INDEX_COLUMNS = ("sample", "index", "k")
 SERVO_COLUMNS = ("servo_deg", "servo", "position_deg", "position", "u")
 FORCE_COLUMNS = ("force_n", "force", "y")
+LOG_LIMIT_BYTES = 64 << 20
+"""Largest log read (bytes): about two million rows, hours at the board's period."""
+PERIOD_RANGE_S = (1e-4, 10.0)
+"""Sample periods a log may have (s): 10 kHz to one sample in 10 s."""
 
 
 @dataclass(frozen=True)
@@ -798,15 +803,7 @@ def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
             f"expected a positive sample period in seconds (finite), found dt = {dt}; "
             "give the period the log was sampled at, e.g. --dt 0.0568"
         )
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise DataError(f"cannot read the log {p}: {exc.strerror}; check the path") from exc
-    except UnicodeDecodeError as exc:
-        raise DataError(
-            f"{p} is not a UTF-8 text file (byte {exc.start}: {exc.reason}); export the log "
-            "as CSV text"
-        ) from None
+    text = read_text(p, "the log", LOG_LIMIT_BYTES, encoding="utf-8-sig")  # regular, bounded
     reader = csv.reader(text.splitlines())
     header = [h.strip().lower() for h in next(reader, [])]
 
@@ -870,5 +867,10 @@ def load_csv(path: str | Path, dt: float | None = None) -> GraspLog:
         if np.any(steps != 1):
             raise DataError(f"{p}: expected consecutive sample indices, found a gap or repeat")
         period = SAMPLE_PERIOD_S if dt is None else dt
+    if not PERIOD_RANGE_S[0] <= period <= PERIOD_RANGE_S[1]:
+        raise DataError(
+            f"{p}: expected a sample period of {PERIOD_RANGE_S[0]:g} to {PERIOD_RANGE_S[1]:g} s, "
+            f"found {period:.4g} s; check the time column's unit (seconds)"
+        )
     assumed = i_time is None and dt is None
     return GraspLog(servo_deg=data[:, 1], force_n=data[:, 2], dt=period, dt_assumed=assumed)

@@ -76,6 +76,7 @@ def run(
     ),
 ) -> None:
     """Run a learning campaign: identify, design, and learn over grasps, for each object."""
+    check_pool_options(workers, scheduler)  # first: a wrong address fails in seconds
     from rich.table import Table
 
     from graspilc import campaign
@@ -85,8 +86,8 @@ def run(
 
     given = {
         "backend": backend,
-        "objects": names(object_),
-        "fingers": names(fingers),
+        "objects": names(object_, "--object"),
+        "fingers": names(fingers, "--fingers"),
         "runs": runs,
         "iterations": iterations,
         "law": law,
@@ -100,7 +101,6 @@ def run(
         "port": port,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
-    check_pool_options(workers, scheduler)
     if no_filter:
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")
@@ -138,20 +138,31 @@ def run(
                     "give no other campaign option (only --iterations, to learn on, "
                     "and --port, for a serial campaign on another port)"
                 )
-            with Store(path, create=False) as db:
-                stored = db.campaign(resume_id).config
-                if stored["backend"] == "serial":
-                    serial_port.append(str(overrides.get("port") or stored.get("port")))
-                with pool_for(stored["backend"], workers, scheduler) as pool, display:
-                    campaign.resume(
-                        db,
-                        resume_id,
-                        tick,
-                        overrides.get("iterations"),
-                        port=overrides.get("port"),
-                        pool=pool,
-                    )
-                    return campaign.summary(db, resume_id)
+            with Store(path, readonly=True) as ro:  # a refusal leaves the file as it was
+                cfg, _ = campaign.resumed_config(ro, resume_id, overrides.get("iterations"),
+                                                 overrides.get("port"))  # fmt: skip
+                who = ro.holder(resume_id)
+            if cfg.backend == "serial":
+                serial_port.append(str(cfg.port))
+            if who is not None:
+                fail(
+                    f"campaign {resume_id} is running in another process ({who}); wait for "
+                    "it to finish, or stop it (Ctrl+C there) and resume it here"
+                )
+            with (
+                Store(path, create=False) as db,
+                pool_for(cfg.backend, workers, scheduler) as pool,
+                display,
+            ):
+                campaign.resume(
+                    db,
+                    resume_id,
+                    tick,
+                    overrides.get("iterations"),
+                    port=overrides.get("port"),
+                    pool=pool,
+                )
+                return campaign.summary(db, resume_id)
         learning_gain = overrides.pop("gain", None)
         cfg = load_config(config, overrides) if config else make_config(overrides)
         if learning_gain is not None:  # --gain is the gain of whichever law is chosen
@@ -289,7 +300,7 @@ def floor(
     from graspilc.store import DEFAULT_STORE_PATH, Store
 
     def job() -> list[dict[str, Any]]:
-        with Store(store or DEFAULT_STORE_PATH) as db:
+        with Store(store or DEFAULT_STORE_PATH, readonly=True) as db:  # a floor only reads
             names = object_ or db.campaign(campaign_id).config["objects"]
             out = []
             with Progress(console=err_console, disable=as_json) as bar:
