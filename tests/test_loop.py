@@ -101,3 +101,9 @@ def test_next_level_steps_from_the_force_seen():
     assert not rising and level < 3.0  # up would leave the band
     level, _ = loop.next_level(1.5, 6.1, 0.0, 12.0, False, rng)  # at the band's bottom
     assert level > 1.5
+    # A force that never follows the servo (a dead sensor) never drives it past the bound.
+    level, rising = 0.0, True
+    for _ in range(200):
+        level, rising = loop.next_level(level, 3.0, 0.2, 9.6, rising, rng)
+        assert 0.0 <= level <= loop.MAX_LEVEL_DEG
+    assert level > 0.5 * loop.MAX_LEVEL_DEG  # it did search upwards

@@ -346,6 +346,10 @@ BAND = (0.5, 1.0)
 learning holds (the cap is 1.2 times the reference)."""
 SWING_FRACTION = 0.25
 """Size of an up-and-down step after the rise, as a fraction of the cap (force)."""
+MAX_LEVEL_DEG = 10.0
+"""The identification input never goes further past contact (degrees): a finger whose
+force does not follow its servo (a dead sensor, a slipping object) must not be driven
+on until its cable or the board's force reflex stops it."""
 
 
 def next_level(
@@ -364,7 +368,8 @@ def next_level(
     any force has risen). The rise ends when the next step would pass the cap. Then steps
     of random sign and size (0.5-1.5 times :data:`SWING_FRACTION` of the cap, in degrees
     through the gain seen) keep the force within :data:`BAND` of the cap: a step that
-    would leave the band goes the other way. The up-and-down steps are what show the
+    would leave the band goes the other way. The level stays within 0 to
+    :data:`MAX_LEVEL_DEG`. The up-and-down steps are what show the
     plant's poles (a rising staircase alone identifies the DC gain well and the poles
     poorly: on the paper's plant with 0.15 N of noise, pole errors up to 0.17 against 0.03).
 
@@ -378,18 +383,18 @@ def next_level(
     factor = rng.uniform(0.5, 1.5)
     rise = force_n - threshold_n
     if level_deg <= 0.0 or rise <= 0.0:
-        return level_deg + STEP_MAX_DEG, True
+        return min(level_deg + STEP_MAX_DEG, MAX_LEVEL_DEG), True
     gain = rise / level_deg  # N per degree seen so far
     if rising:
         step = float(np.clip(factor * 0.25 * (cap_n - force_n) / gain, STEP_MIN_DEG, STEP_MAX_DEG))
         if force_n + step * gain < cap_n:
-            return level_deg + step, True
+            return min(level_deg + step, MAX_LEVEL_DEG), True
     step = max(factor * SWING_FRACTION * cap_n / gain, STEP_MIN_DEG)
     lo, hi = BAND[0] * cap_n, BAND[1] * cap_n
     sign = 1.0 if rng.uniform() < 0.5 else -1.0
     if not lo <= force_n + sign * step * gain <= hi:
         sign = -sign
-    return max(level_deg + sign * step, 0.0), False
+    return float(np.clip(level_deg + sign * step, 0.0, MAX_LEVEL_DEG)), False
 
 
 def identification_grasp(

@@ -105,14 +105,32 @@ def _grasp(
     raise AssertionError("unreachable")
 
 
+MAX_ZERO = 0.95
+"""For the paper's law the identified zero is kept within this radius: L = 1/T has it as
+a pole, and noise puts a zero near -1 (the plant's is at -0.79) outside the unit circle."""
+
+
 def _candidate(
-    u: Array, y: Array, u_val: Array, y_val: Array, dt: float
+    u: Array, y: Array, u_val: Array, y_val: Array, dt: float, invertible: bool
 ) -> tuple[sysid.ArxModel, dict[str, float]] | str:
-    """The output-error model of one estimation log, with its fits, or what is wrong."""
+    """The output-error model of one estimation log, with its fits, or what is wrong.
+
+    ``invertible``: the law inverts the plant (the paper's L = 1/T), so a zero on or
+    outside the unit circle is a problem too.
+    """
     try:
-        m, by_delay, _ = sysid.fit_oe_delay(u, y, 2, 2, dt=dt)
+        bound = MAX_ZERO if invertible else None
+        m, by_delay, _ = sysid.fit_oe_delay(u, y, 2, 2, dt=dt, max_zero=bound)
     except IdentificationError as exc:
         return str(exc)
+    zeros = np.roots(np.trim_zeros(m.num, "b")) if np.count_nonzero(m.num) > 1 else []
+    outside = [z for z in zeros if abs(z) >= 1.0]
+    if invertible and outside:
+        return (
+            f"non-minimum phase: a zero at z = {complex(outside[0]).real:.3g} (|z| >= 1), "
+            "which the paper's law cannot invert (L = 1/T); the data barely show a zero that "
+            "close to the Nyquist frequency (give --law norm-optimal to keep it)"
+        )
     fit = {
         "simulation": sysid.validation_fit_percent(m, u_val, y_val),
         "estimation": m.fit_percent(u, y, "simulation"),
@@ -156,7 +174,9 @@ def identify(
         for i in range(len(fingers)):
             if best[i] is not None:
                 continue
-            found = _candidate(u[i], y[i], u_val[i], y_val[i], hand.period_s)
+            found = _candidate(
+                u[i], y[i], u_val[i], y_val[i], hand.period_s, config.law == "paper"
+            )
             if isinstance(found, str):
                 why[i].append(f"attempt {attempt + 1}: {found}")
             else:

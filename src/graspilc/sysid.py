@@ -359,9 +359,23 @@ def _oe_columns(u: Array, den: Array, nb: int, nk: int, lag: int) -> Array:
     return np.column_stack(cols)
 
 
-def _oe_solve(u: Array, y: Array, den: Array, nb: int, nk: int, lag: int) -> tuple[Array, Array]:
+def _oe_solve(
+    u: Array, y: Array, den: Array, nb: int, nk: int, lag: int, max_zero: float | None = None
+) -> tuple[Array, Array]:
     cols = _oe_columns(u, den, nb, nk, lag)
     beta = np.asarray(np.linalg.lstsq(cols, y, rcond=None)[0], dtype=float)
+    if max_zero is not None and nb == 2 and abs(beta[1]) > max_zero * abs(beta[0]):
+        # The zero -b2/b1 lies beyond max_zero: the best fit with it inside is on the
+        # boundary, b2 = ±max_zero b1 (a convex problem in b for this denominator).
+        best = None
+        for ratio in (max_zero, -max_zero):
+            tied = np.column_stack([cols[:, 0] + ratio * cols[:, 1], cols[:, 2:]])
+            x = np.asarray(np.linalg.lstsq(tied, y, rcond=None)[0], dtype=float)
+            r = y - tied @ x
+            if best is None or r @ r < best[0]:
+                best = (float(r @ r), np.concatenate([[x[0], ratio * x[0]], x[1:]]))
+        assert best is not None
+        beta = best[1]
     return beta, np.asarray(cols @ beta, dtype=float)
 
 
@@ -372,6 +386,7 @@ def fit_oe(
     nb: int = 2,
     nk: int = 1,
     dt: float = SAMPLE_PERIOD_S,
+    max_zero: float | None = None,
 ) -> ArxModel:
     """Output-error fit of ``y = z^-nk B/A u + offset``: least squares on the simulated
     response, not the one-step prediction.
@@ -392,6 +407,10 @@ def fit_oe(
         Model orders and input delay (samples, >= 1).
     dt : float
         Sample period (s).
+    max_zero : float, optional
+        With ``nb = 2``: keep the numerator's zero within this radius (a design that
+        inverts the plant needs it inside the unit circle; a zero near -1 is what the
+        data show least, so noise puts it outside).
 
     Returns
     -------
@@ -410,7 +429,7 @@ def fit_oe(
     starts += [np.real(np.poly(np.full(na, p))) for p in OE_STARTS]
 
     def residual(p: Array) -> Array:
-        return ys - _oe_solve(us, ys, _step_up(np.tanh(p)), nb, nk, lag)[1]
+        return ys - _oe_solve(us, ys, _step_up(np.tanh(p)), nb, nk, lag, max_zero)[1]
 
     best: scipy.optimize.OptimizeResult | None = None
     for den0 in starts:
@@ -420,7 +439,7 @@ def fit_oe(
             best = r
     assert best is not None
     den = _step_up(np.tanh(best.x))
-    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag)
+    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag, max_zero)
     theta = np.concatenate([den[1:], beta[:nb]])
     offset = float(beta[-1])
     # Jacobian of the simulated response in (a, b, initial state, offset): d ŷ / d a_i is
@@ -583,6 +602,7 @@ def fit_oe_delay(
     nb: int = 2,
     delays: range = range(1, 4),
     dt: float = SAMPLE_PERIOD_S,
+    max_zero: float | None = None,
 ) -> tuple[ArxModel, dict[int, float], dict[int, list[str]]]:
     """Output-error model with the input delay chosen by its simulation fit.
 
@@ -591,7 +611,7 @@ def fit_oe_delay(
     refitted at first order, which is what such data support. A delay whose model is
     sign-inconsistent, unstable or unsupported even so is passed over; among the rest the
     best simulation fit (from sample ``max lag``, the same for every delay) wins, a
-    shorter delay on a tie.
+    shorter delay on a tie. ``max_zero`` bounds the zero as in :func:`fit_oe`.
 
     Returns
     -------
@@ -614,7 +634,7 @@ def fit_oe_delay(
     models: dict[int, ArxModel] = {}
     problems: dict[int, list[str]] = {}
     for nk in delays:
-        m = fit_oe(us, ys, na, nb, nk, dt)
+        m = fit_oe(us, ys, na, nb, nk, dt, max_zero)
         found = model_problems(m, duration)
         if na >= 2 and any(p.startswith("unsupported") for p in found):
             m = _reduced(m, us, ys)
