@@ -87,3 +87,52 @@ def test_the_model_a_campaign_designs_from_is_the_plants(tmp_path):
         tf = make_tf(m.num, m.den, m.dt)
         gains.append(float(np.real(tf(1.0))))
     np.testing.assert_allclose(gains, 3.8197, rtol=0.05)
+
+
+def test_a_model_the_papers_inverse_cannot_use_is_identified_again():
+    """A zero outside the unit circle is no model for L = 1/T: the experiment is repeated
+    and the first model without it kept; on a plant that has such a zero, the model is kept
+    after every attempt and its design refused with the advice of norm-optimal."""
+    from graspilc.hands.base import Hand
+    from graspilc.hands.lti import LtiHand
+    from graspilc.lti import make_tf
+
+    den = [1.0, -0.9748, 0.3442]
+    nmp, paper = make_tf([0.62, 0.79], den, 0.0568), make_tf([0.7902, 0.6208], den, 0.0568)
+
+    class Swapped(Hand):
+        """The plant ``first`` for the first grasp (two resets), then ``then``."""
+
+        def __init__(self, first, then):
+            options = {"seed": 0, "noise_std_n": 0.05, "servo_resolution_deg": 0.1}
+            self.hands = [LtiHand(first, **options), LtiHand(then, **options)]
+            self.limits, self.resets = self.hands[0].limits, 0
+
+        def reset(self, seed=None):
+            self.resets += 1
+            return self.hands[self.resets > 2].reset(seed)
+
+        def step(self, servo_deg):
+            return self.hands[self.resets > 2].step(servo_deg)
+
+        def release(self):
+            pass
+
+    cfg = make_config({"backend": "lti", "objects": ["spool"]})
+    hand = Swapped(nmp, paper)
+    (m,) = planning.identify(hand, [0], cfg, 3, np.array([10.0]))
+    assert not isinstance(m, str)
+    assert hand.resets == 2 * 3  # grasp 1 gave the zero, grasps 2 and 3 the kept model
+    np.testing.assert_allclose(np.roots(m.num), -0.7856, atol=0.05)
+    assert not isinstance(planning.design_finger("spool", "thumb", m, cfg), str)
+
+    hand = Swapped(nmp, nmp)
+    (m,) = planning.identify(hand, [0], cfg, 3, np.array([10.0]))
+    assert not isinstance(m, str) and hand.resets == 2 * (planning.IDENT_ATTEMPTS + 1)
+    assert np.abs(np.roots(m.num)).max() > 1.0  # the plant's -1.27, kept
+    why = planning.design_finger("spool", "thumb", m, cfg)
+    assert isinstance(why, str) and "--law norm-optimal" in why
+    optimal = make_config({"backend": "lti", "objects": ["spool"], "law": "norm-optimal"})
+    hand = Swapped(nmp, nmp)
+    planning.identify(hand, [0], optimal, 3, np.array([10.0]))
+    assert hand.resets == 2 * 2  # the norm-optimal law keeps the zero: one attempt

@@ -128,6 +128,22 @@ def _candidate(
     return m, fit
 
 
+def _outside_zero(m: sysid.ArxModel) -> str | None:
+    """Why the paper's L = 1/T cannot use a model: a zero on or outside the unit circle
+    (None: every zero inside). The zero of a ``b1 z + b2`` near -1 rests on the small
+    difference of two coefficients, which one staircase determines poorly: a plant zero
+    at -0.79 came out at -1.03 in one of 8 experiments of the lti hand behind the board."""
+    b = np.trim_zeros(m.theta[m.na :], "b")
+    zeros = np.roots(b) if b.size > 1 else np.zeros(0)
+    if not zeros.size or np.max(np.abs(zeros)) < 1.0:
+        return None
+    worst = complex(zeros[np.argmax(np.abs(zeros))])
+    return (
+        f"zero: the model has a zero at {sysid.format_root(worst)} (|z| = {abs(worst):.3f} "
+        ">= 1), which the paper's L = 1/T cannot invert; identified again"
+    )
+
+
 def identify(
     hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
 ) -> list[ModelRecord | str]:
@@ -141,12 +157,16 @@ def identify(
     ``simulation``; ``estimation`` and ``one_step`` are on the estimation grasp, and
     ``simulation_nk<d>`` the fit of every delay tried. A finger whose model has a problem
     (:func:`graspilc.sysid.model_problems`, a validation fit below
-    :data:`MIN_FIT_PERCENT`) is identified again with the next grasp, up to
-    :data:`IDENT_ATTEMPTS` attempts; each finger keeps its best validated model, or gets
-    the problems of every attempt as its reason.
+    :data:`MIN_FIT_PERCENT`, for the paper's law a zero on or outside the unit circle)
+    is identified again with the next grasp, up to
+    :data:`IDENT_ATTEMPTS` attempts; each finger keeps its first model without a problem,
+    else its first with only an outside zero (whose design is refused with the advice of
+    another law), or gets the problems of every attempt as its reason.
     """
     grasps = [_grasp(hand, fingers, config, trial_seed(seed, 0), reference_n)]
-    best: list[tuple[sysid.ArxModel, dict[str, float], int] | None] = [None] * len(fingers)
+    Found = tuple[sysid.ArxModel, dict[str, float], int]
+    best: list[Found | None] = [None] * len(fingers)
+    inverse_only: list[Found | None] = [None] * len(fingers)  # kept if nothing better
     why: list[list[str]] = [[] for _ in fingers]
     for attempt in range(IDENT_ATTEMPTS):
         if all(b is not None for b in best):
@@ -159,10 +179,17 @@ def identify(
             found = _candidate(u[i], y[i], u_val[i], y_val[i], hand.period_s)
             if isinstance(found, str):
                 why[i].append(f"attempt {attempt + 1}: {found}")
-            else:
+                continue
+            zero = _outside_zero(found[0]) if config.law == "paper" else None
+            if zero is None:
                 best[i] = (*found, attempt)
+                continue
+            why[i].append(f"attempt {attempt + 1}: {zero}")
+            if inverse_only[i] is None:
+                inverse_only[i] = (*found, attempt)
     records: list[ModelRecord | str] = []
     for i, b in enumerate(best):
+        b = b or inverse_only[i]  # its design refuses it with the advice of another law
         if b is None:
             records.append(
                 f"{IDENT_ATTEMPTS} identification experiments give no model a design can use "

@@ -54,6 +54,7 @@ __all__ = [
     "CANCEL_DISTANCE",
     "SLOW_POLE_FRACTION",
     "model_problems",
+    "format_root",
     "fit_oe_delay",
     "DELAY_SETTLE_SAMPLES",
     "DELAY_LEAD_FRACTION",
@@ -513,7 +514,7 @@ def model_problems(model: ArxModel, duration_s: float) -> list[str]:
     if poles.size and np.max(np.abs(poles)) >= 1.0:
         worst = poles[np.argmax(np.abs(poles))]
         return [
-            f"unstable: a pole at {_root_text(worst)} (|z| = {abs(worst):.3f} >= 1) says a held "
+            f"unstable: a pole at {format_root(worst)} (|z| = {abs(worst):.3f} >= 1) says a held "
             "servo gives a force that grows without bound; the log does not determine the "
             "dynamics"
         ]
@@ -540,8 +541,8 @@ def model_problems(model: ArxModel, duration_s: float) -> list[str]:
         near = poles[np.abs(poles - z) < CANCEL_DISTANCE] if poles.size else poles
         if near.size:
             problems.append(
-                f"unsupported: the pole at {_root_text(near[0])} and the zero at "
-                f"{_root_text(z)} nearly cancel; the data see only the small residue of that "
+                f"unsupported: the pole at {format_root(near[0])} and the zero at "
+                f"{format_root(z)} nearly cancel; the data see only the small residue of that "
                 "mode"
             )
             break
@@ -553,7 +554,8 @@ def _trailing_zeros(c: Array) -> int:
     return int(c.size - 1 - nz[-1]) if nz.size else 0
 
 
-def _root_text(r: complex) -> str:
+def format_root(r: complex) -> str:
+    """A root as text: ``-0.786`` or ``0.511+0.341j``."""
     r = complex(r)
     return f"{r.real:.3f}" if abs(r.imag) < 1e-9 else f"{r.real:.3f}{r.imag:+.3f}j"
 
