@@ -24,9 +24,10 @@ import numpy as np
 from common import LAWS, NO_GUARD, OBJECTS, Plan, fmt, save_figure, temporary_campaign
 from graspilc import campaign, loop
 from graspilc.config import CampaignConfig
+from graspilc.floor import CONVERGED_ITERATIONS, campaign_floor
 from graspilc.hands.mujoco import FSR_NOISE_STD_N, MujocoHand
 
-__all__ = ["FIGURE", "figure", "law_config", "markdown", "run_campaign", "section"]
+__all__ = ["FIGURE", "figure", "law_config", "markdown", "run_campaign", "section", "seed_spread"]
 
 FIGURE = "learning.png"
 
@@ -155,6 +156,49 @@ def iterations_to_10pct(mean: list[float]) -> int:
     return int(np.flatnonzero(m <= 1.1 * np.nanmin(m))[0])
 
 
+def seed_spread(plan: Plan) -> dict[str, Any]:
+    """The default campaign on several seeds: per object, per seed and min/median/max.
+
+    Each seed's campaign (``CampaignConfig(runs=plan.spread_runs, seed=s)``: its own
+    identification experiment, design and learning) is judged against its own floor, run
+    0's last feedforward replayed ``plan.floor_replays`` times
+    (:func:`graspilc.floor.campaign_floor`): converged (mean of iterations 3-6) / floor,
+    iteration 1 / iteration 0, the identification's validation fit; a refused object is
+    counted, not scored.
+    """
+    first, last = CONVERGED_ITERATIONS
+    seeds: dict[str, dict[str, Any]] = {}
+    for seed in plan.spread_seeds:
+        config = CampaignConfig(runs=plan.spread_runs, seed=seed)
+        with temporary_campaign(config) as (store, cid, _):
+            summary = campaign.summary(store, cid)
+            per: dict[str, Any] = {}
+            for obj in config.objects:
+                thumb = summary["objects"][obj]["fingers"].get("thumb")
+                if not thumb or not thumb["iterations"]:
+                    per[obj] = {"refused": True}
+                    continue
+                means = [i["error_norm_mean"] for i in thumb["iterations"]]
+                fl = campaign_floor(store, cid, obj, plan.floor_replays, 0)["fingers"]["thumb"]
+                converged = float(np.mean(means[first : last + 1]))
+                per[obj] = {"refused": False, "mean": means, "fit_percent": thumb["fit_percent"],
+                            "floor_n": fl["floor_n"], "converged_n": converged,
+                            "converged_over_floor": converged / fl["floor_n"],
+                            "first_over_initial": means[1] / means[0]}
+        seeds[str(seed)] = per
+    spread: dict[str, Any] = {}
+    for obj in OBJECTS:
+        scored = [s[obj] for s in seeds.values() if not s[obj]["refused"]]
+        spread[obj] = {"refused": len(seeds) - len(scored)} | {
+            key: {"min": float(np.min(v)), "median": float(np.median(v)), "max": float(np.max(v))}
+            for key in ("converged_over_floor", "first_over_initial", "fit_percent",
+                        "converged_n")
+            if (v := [s[key] for s in scored])
+        }
+    return {"seeds": list(plan.spread_seeds), "runs": plan.spread_runs,
+            "replays": plan.floor_replays, "per_seed": seeds, "spread": spread}
+
+
 def section(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
     """Section 2: tuned laws against each other on the three MuJoCo objects."""
     t0 = time.perf_counter()
@@ -185,6 +229,7 @@ def section(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
         "iterations": plan.eval_iterations + 1,
         "tuning": tuning,
         "laws": laws,
+        "seed_spread": seed_spread(plan),
         "section_wall_s": time.perf_counter() - t0,
     }
 
@@ -260,6 +305,20 @@ def markdown(results: dict[str, Any]) -> list[str]:
                          + f" | {o['iterations_to_10pct_of_best']} | "
                          f"{fmt(o['converged_error_norm'], 4)} | "
                          f"{fmt(o['converged_over_noise_floor'])} |")
+    sp = le.get("seed_spread")
+    if sp:
+        lines += ["", f"Seed spread: the default campaign on seeds {sp['seeds'][0]}-"
+                  f"{sp['seeds'][-1]} ({sp['runs']} run(s) each, its own identification and "
+                  f"design), each against its own floor (run 0's last feedforward replayed "
+                  f"{sp['replays']} times); min / median / max over the seeds:", "",
+                  "| object | refused | validation fit % | iteration 1 / 0 | converged (3-6) | "
+                  "converged / floor |", "|---|---|---|---|---|---|"]
+        for obj, o in sp["spread"].items():
+            cells = [" / ".join(fmt(o[k][q]) for q in ("min", "median", "max")) if k in o
+                     else "–" for k in ("fit_percent", "first_over_initial", "converged_n",
+                                        "converged_over_floor")]
+            lines.append(f"| {obj} | {o['refused']} of {len(sp['seeds'])} | "
+                         + " | ".join(cells) + " |")
     return lines
 
 

@@ -83,6 +83,24 @@ def counting(cls: type) -> Iterator[dict[str, int]]:
         cls.step, cls.reset = step, reset  # type: ignore[method-assign]
 
 
+@contextlib.contextmanager
+def counting_identification() -> Iterator[dict[str, int]]:
+    """Count the identification grasps a campaign runs in this process meanwhile (each
+    experiment takes two or more: a grasp fits, the next one validates)."""
+    counts = {"grasps": 0}
+    grasp = loop.identification_grasp
+
+    def counted(*args: Any, **kwargs: Any) -> tuple[Array, Array, Array]:
+        counts["grasps"] += 1
+        return grasp(*args, **kwargs)
+
+    loop.identification_grasp = counted  # type: ignore[assignment]
+    try:
+        yield counts
+    finally:
+        loop.identification_grasp = grasp  # type: ignore[assignment]
+
+
 def traced_peak_mib(fn: Callable[[], object]) -> float:
     """Peak of Python allocations (tracemalloc) while ``fn`` runs (MiB)."""
     gc.collect()
@@ -176,7 +194,11 @@ def bench_campaign(plan: Plan) -> dict[str, Any]:
     Its stored summary (:func:`graspilc.campaign.summary`) under ``"stored_summary"``.
     """
     config = CampaignConfig(runs=plan.campaign_runs, iterations=plan.campaign_iterations)
-    with counting(MujocoHand) as counts, temporary_campaign(config) as (store, cid, wall):
+    with (
+        counting(MujocoHand) as counts,
+        counting_identification() as ident,
+        temporary_campaign(config) as (store, cid, wall),
+    ):
         summary = campaign.summary(store, cid)
         stored = sum(s.runs + s.failed for s in store.iteration_stats(cid))
         stops = [r for r in store.runs(cid) if getattr(r, "stop_reason", None)]
@@ -187,7 +209,7 @@ def bench_campaign(plan: Plan) -> dict[str, Any]:
                    "iterations": config.iterations + 1, "samples": config.samples},
         "grasps_planned": planned,
         "grasps_stored": stored,
-        "identification_grasps": len(config.objects),
+        "identification_grasps": ident["grasps"],
         "runs_stopped_early": len(stops),
         "samples_stepped": counts["step"],
         "resets": counts["reset"],

@@ -82,6 +82,9 @@ class Plan:
     robust_settings: tuple[tuple[float, float | None], ...]
     floor_runs: int = 10
     floor_replays: int = 10
+    spread_seeds: tuple[int, ...] = tuple(range(8))
+    """Campaign seeds of the seed spread (section 2): the default campaign on each."""
+    spread_runs: int = 3
 
 
 FULL = Plan(
@@ -127,6 +130,8 @@ QUICK = Plan(
     robust_settings=((1.0, 2.0), (0.5, 2.0), (1.0, None)),
     floor_runs=2,
     floor_replays=3,
+    spread_seeds=(0, 1),
+    spread_runs=1,
 )
 
 
