@@ -115,22 +115,14 @@ def _candidate(
 ) -> tuple[sysid.ArxModel, dict[str, float]] | str:
     """The output-error model of one estimation log, with its fits, or what is wrong.
 
-    ``invertible``: the law inverts the plant (the paper's L = 1/T), so a zero on or
-    outside the unit circle is a problem too.
+    ``invertible``: the law inverts the plant (the paper's L = 1/T), so the fit keeps
+    the model's zero within :data:`MAX_ZERO`.
     """
     try:
         bound = MAX_ZERO if invertible else None
         m, by_delay, _ = sysid.fit_oe_delay(u, y, 2, 2, dt=dt, max_zero=bound)
     except IdentificationError as exc:
         return str(exc)
-    zeros = np.roots(np.trim_zeros(m.num, "b")) if np.count_nonzero(m.num) > 1 else []
-    outside = [z for z in zeros if abs(z) >= 1.0]
-    if invertible and outside:
-        return (
-            f"non-minimum phase: a zero at z = {complex(outside[0]).real:.3g} (|z| >= 1), "
-            "which the paper's law cannot invert (L = 1/T); the data barely show a zero that "
-            "close to the Nyquist frequency (give --law norm-optimal to keep it)"
-        )
     fit = {
         "simulation": sysid.validation_fit_percent(m, u_val, y_val),
         "estimation": m.fit_percent(u, y, "simulation"),
