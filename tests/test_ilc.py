@@ -93,3 +93,66 @@ def test_make_law_names_every_law(paper_design):
     assert ilc.make_law("p-type", d.L, d.T, N).delay == 2  # type: ignore[attr-defined]
     with pytest.raises(DataError, match="paper, p-type"):
         ilc.make_law("fast", d.L, d.T, N)  # type: ignore[arg-type]
+
+
+def test_zero_phase_inverse_learns_a_real_positive_fraction_at_every_frequency(paper_design):
+    """L T = |e^jω - z0|² / (1 - z0)² for T's sampling zero z0 ≈ -0.893: 1 at DC, real and
+    positive, (1 + z0)²/(1 - z0)² at Nyquist; T without such zeros is inverted exactly."""
+    T = paper_design.T
+    Lz = ilc.zero_phase_inverse(T)
+    z0 = np.roots(np.trim_zeros(parts(T)[0], "f"))[0]
+    assert z0 == pytest.approx(-0.8926, abs=1e-3)
+    w = np.linspace(0.0, np.pi / DT, 50)
+    lt = freq_response(Lz, w) * freq_response(T, w)
+    expect = np.abs(np.exp(1j * w * DT) - z0) ** 2 / (1 - z0) ** 2
+    assert_allclose(lt, expect, atol=1e-9)
+    slow = make_tf([0.2], [1.0, -0.8], DT)  # no zero: 1/T itself
+    assert_allclose(
+        freq_response(ilc.zero_phase_inverse(slow), w), 1 / freq_response(slow, w), rtol=1e-9
+    )
+    # a non-minimum-phase T (zero at 1.5) gets a stable, smooth L
+    nmp = make_tf([-0.1, 0.15], [1.0, -1.2, 0.36], DT)
+    lt = freq_response(ilc.zero_phase_inverse(nmp), w) * freq_response(nmp, w)
+    assert_allclose(lt.imag, 0.0, atol=1e-9)
+    assert lt.real[0] == pytest.approx(1.0) and np.all(lt.real > 0)
+    ilc.LearningLaw(ilc.zero_phase_inverse(nmp))  # L = 1/T would be refused as unstable
+
+
+def test_project_is_the_nearest_feasible_point():
+    A = np.vstack([np.eye(3), -np.eye(3), [[1.0, 1.0, 0.0]]])
+    b = np.r_[np.ones(6), 0.5]
+    x = ilc.project(np.array([2.0, 0.5, -3.0]), A, b)
+    # the box clips x3 to -1; x1 + x2 <= 0.5 moves (2, 0.5) along -(1, 1) to (1, -0.5),
+    # which is inside the box (clipping first, to (1, 0.5), would not be the nearest)
+    assert_allclose(x, [1.0, -0.5, -1.0], atol=1e-9)
+    assert_allclose(ilc.project(np.array([0.1, 0.2, 0.3]), A, b), [0.1, 0.2, 0.3])
+    with pytest.raises(Exception, match="cannot all be met"):
+        ilc.project(np.zeros(1), np.array([[1.0], [-1.0]]), np.array([-1.0, -1.0]))
+
+
+def test_constrained_law_never_asks_past_a_limit_and_never_winds_up(paper_design):
+    """A reference with a short pulse above the force limit, which feedback alone does not
+    reach (9.8 N): the unconstrained law learns to follow it to 12 N, the constrained one
+    stops the force at the limit and holds the command above contact, within its slew."""
+    from graspilc import lti, tuning
+
+    d = paper_design
+    r = np.full(N, 8.0)
+    r[30:38] = 12.0
+    limits = ilc.GraspLimits(0.0, 40.0, 5.0, force_max_n=10.0)
+    inner = ilc.LearningLaw(d.L)
+    law = ilc.ConstrainedLaw(inner, d.T, d.C, tuning.command_map(d.P, d.C), r, limits)
+    Tl = lti.lifted(d.T, N)
+    uf, free = np.zeros(N), np.zeros(N)
+    for _ in range(6):
+        uf = law.update(uf, r - Tl @ (r + uf))
+        free = inner.update(free, r - Tl @ (r + free))
+    y = Tl @ (r + uf)
+    assert np.max(y) <= 10.0 + 1e-6  # the model's force stays at the limit
+    assert np.max(Tl @ r) < 10.0 and np.max(Tl @ (r + free)) > 11.9  # unconstrained: past it
+    assert law.met["force limit"] == 6
+    u = lti.lifted(tuning.command_map(d.P, d.C), N) @ (r + uf)
+    assert np.min(u) >= -1e-6 and np.max(np.abs(np.diff(u))) <= 5.0 + 1e-6
+    # no wind-up: once at the limit, more updates change nothing
+    again = law.update(uf, r - Tl @ (r + uf))
+    assert_allclose(again, uf, atol=1e-6)

@@ -69,3 +69,27 @@ def test_run_trial_refuses_a_controller_at_another_period(paper_design):
     C = make_tf([0.1], [1, -1], 0.01)
     with pytest.raises(DataError, match="controllers at the hand's period 0.0568 s"):
         loop.run_trial(hand, [0], [C], np.full(10, 5.0))
+
+
+def test_the_command_stays_between_contact_and_range_and_c_does_not_wind_up(paper_design):
+    """A reference far above what the finger may give and then none: the command holds at
+    the end of the range, and leaves it at once when the reference drops (an integrator
+    wound up against the bound would hold it there for many samples)."""
+    from graspilc.hands.base import SafetyLimits
+    from graspilc.hands.lti import LtiHand
+    from graspilc.loop import run_trial
+
+    limits = SafetyLimits(max_deg=23.0, force_limit_n=100.0)
+    hand = LtiHand(paper_design.P, contact_deg=20.0, servo_resolution_deg=0.0, limits=limits)
+    r = np.r_[np.full(40, 30.0), np.zeros(40)]
+    log = run_trial(hand, [0], [paper_design.C], r, threshold_n=0.2, seed=0)
+    u = log.servo_deg[0]
+    upper = 23.0 - log.contact_deg[0]
+    assert np.max(u) <= upper + 1e-12 and np.min(u) >= 0.0
+    assert u[39] == pytest.approx(upper)
+    # it leaves the bound one sample after the drop (C's memory of the last errors; an
+    # integrator wound up by 34 samples of 18 N would hold it there for as long), falls
+    # at the loop's own pace and holds at contact, never below
+    assert u[41] < upper - 0.2
+    assert np.all(np.diff(u[40:]) <= 1e-12)
+    assert np.all(u[60:] == 0.0)

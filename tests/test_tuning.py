@@ -68,11 +68,17 @@ def test_design_chooses_no_fixed_2hz_d_on_the_new_users_plant():
         iterations=10,
     )
     assert ld.acceptable and ld.warning() is None
-    by = {(c.cutoff_hz, c.decay_from): c for c in ld.candidates}
-    fixed = by[(2.0, None)]  # the old default: a predicted converged error of about 10 N
+    by = {(c.inverse, c.cutoff_hz, c.decay_from): c for c in ld.candidates}
+    fixed = by[("exact", 2.0, None)]  # the old default: a predicted converged error of 10 N
     assert fixed.converged_n > 8.0
     assert ld.choice.converged_n < 1.0 and ld.choice.margin > 0.5
-    assert ld.choice.converged_n == min(c.converged_n for c in ld.candidates if c.acceptable)
+    # the default trade-off: the smoothest within EFFORT_PRICE of the smallest error
+    best = min(c.converged_n for c in ld.candidates if c.acceptable)
+    near = [c for c in ld.candidates if c.acceptable and c.converged_n <= 1.3 * best]
+    assert ld.choice.converged_n <= tuning.EFFORT_PRICE * best
+    assert ld.choice.feedforward_roughness_n == min(c.feedforward_roughness_n for c in near)
+    alone = ld.error_alone if ld.error_alone is not None else ld.choice
+    assert alone.converged_n == best
 
 
 def test_design_says_when_nothing_is_acceptable_and_when_a_forced_setting_fails():
@@ -98,6 +104,7 @@ def test_design_says_when_nothing_is_acceptable_and_when_a_forced_setting_fails(
         iterations=6,
         cutoff_hz=0.3,
         decay_from=None,
+        inverse="exact",
     )
     assert forced.forced and forced.candidates == []
     assert forced.choice.cutoff_hz == 0.3
@@ -171,7 +178,8 @@ def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
     assert max(means[3:]) <= 2.0
     assert np.mean(means[3:]) <= 1.5 * floor
     assert means[-1] < means[0]
-    assert out["learning"]["choice"]["cutoff_hz"] is None  # no 2 Hz D on this fast loop
+    # no 2 Hz D on this fast loop (25 Hz Nyquist): at most one that trims what T cannot follow
+    assert out["learning"]["choice"]["cutoff_hz"] in (None, 8.0, 6.0)
     assert out["warnings"] == []
 
 
@@ -203,9 +211,9 @@ def test_design_reports_the_learning_filter_choice():
         "--poles=-5,-8",
     )
     lrn = out["learning"]
-    assert lrn["choice"]["cutoff_hz"] is None and lrn["acceptable"]
-    assert len(lrn["candidates"]) == 3 * (1 + len(tuning.CUTOFFS_HZ))
-    forced = _cli_json("design", "--cutoff-hz", "2", "--constant-gain")
+    assert lrn["choice"]["cutoff_hz"] in (None, 8.0, 6.0) and lrn["acceptable"]
+    assert len(lrn["candidates"]) == len(tuning.INVERSES) * 3 * (1 + len(tuning.CUTOFFS_HZ))
+    forced = _cli_json("design", "--cutoff-hz", "2", "--constant-gain", "--inverse", "exact")
     assert forced["learning"]["forced"] and forced["learning"]["choice"]["cutoff_hz"] == 2.0
     # on the paper's plant a fixed 2 Hz D leaves a bias of about 3-4 N on an ideal hand
     assert forced["learning"]["choice"]["predicted_bias_n"] > 3.0

@@ -69,6 +69,19 @@ class CampaignConfig(BaseModel):
         "auto: designed from the model",
     )
     filter_order: int = Field(2, ge=1, le=8)
+    inverse: Literal["auto", "exact", "zero-phase"] = Field(
+        "auto", description="learning filter: 1/T, its zero-phase inverse, or designed"
+    )
+    effort_price: float = Field(
+        1.3,
+        ge=1,
+        le=10,
+        description="trade-off: the smoothest feedforward whose predicted converged error "
+        "is within this multiple of the smallest (1: error alone)",
+    )
+    constrained: bool = Field(
+        True, description="project every update onto the hand's limits (range, slew, force)"
+    )
     ptype_gain: float = Field(0.5, gt=0, le=10, description="gain k of the p-type law")
     input_weight: float = Field(0.0, ge=0, le=1e6, description="norm-optimal ρ")
     step_weight: float = Field(1e-3, gt=0, le=1e6, description="norm-optimal λ")

@@ -335,15 +335,31 @@ class Prediction:
         The same without noise: ``|E e_j|`` (N).
     noise_std_n : float
         Noise on the force reading the prediction assumes (N).
+    feedforward_roughness : ndarray, shape (iterations + 1,)
+        Expected RMS sample-to-sample change of the feedforward of trials 0..iterations,
+        ``sqrt(E |Δuf_j|² / (N - 1))`` (N): what the learning adds to the servo's work.
+    command_roughness : ndarray, shape (iterations + 1,)
+        The same for the servo command ``u = C S (r + uf - n)`` (degrees), the noise of
+        the trial itself included; nan without the loop's ``C S`` map.
     """
 
     error_norms: Array
     noise_free_norms: Array
     noise_std_n: float
+    feedforward_roughness: Array = field(default_factory=lambda: np.zeros(0))
+    command_roughness: Array = field(default_factory=lambda: np.zeros(0))
 
     def converged_n(self, first: int) -> float:
         """Mean predicted error norm of iterations ``first``..last (N)."""
         return float(np.mean(self.error_norms[min(first, self.error_norms.size - 1) :]))
+
+    def converged_roughness(self, first: int) -> tuple[float, float]:
+        """Mean feedforward (N) and command (degrees) roughness of iterations ``first``..last."""
+        k = min(first, self.error_norms.size - 1)
+        return (
+            float(np.mean(self.feedforward_roughness[k:])),
+            float(np.mean(self.command_roughness[k:])),
+        )
 
 
 def predict(
@@ -354,6 +370,7 @@ def predict(
     noise_std_n: float = 0.0,
     initial_error: npt.ArrayLike | None = None,
     input_noise: tuple[Sequence[control.TransferFunction], float] | None = None,
+    command_maps: Sequence[control.TransferFunction] | None = None,
 ) -> Prediction | list[Prediction]:
     """Expected error norm per iteration of ``law`` on the true loop, with noise.
 
@@ -381,6 +398,9 @@ def predict(
     input_noise : (sequence of control.TransferFunction, float), optional
         White noise on the servo command (e.g. its quantization, std ``Δ/√12``, degrees),
         reaching the error through ``-P S``: one ``P S`` map per loop, and its std.
+    command_maps : sequence of control.TransferFunction, optional
+        One ``C S`` map per loop (from ``r + uf - n`` to the servo command), for the
+        predicted command roughness; without it that is nan.
     """
     r = np.asarray(reference, dtype=float)
     n = r.size
@@ -413,11 +433,19 @@ def predict(
         noisy = noise_std_n > 0 or q_std > 0
         rms = np.empty(iterations + 1)
         free = np.empty(iterations + 1)
+        rough_f = np.empty(iterations + 1)
+        rough_u = np.full(iterations + 1, np.nan)
+        Dl = np.diff(eye, axis=0)  # first differences, (N - 1) x N
+        DU = Dl @ lti.lifted(command_maps[i], n) if command_maps is not None else None
         for j in range(iterations + 1):
             em = e0 - Tl @ mean
             free[j] = float(np.linalg.norm(em))
             spread = float(np.sum((Tl @ X) * Tl)) if noisy else 0.0
             rms[j] = math.sqrt(max(em @ em + spread + var_w, 0.0))
+            rough_f[j] = _rms_of(Dl, mean, X, n)
+            if DU is not None:
+                trial = noise_std_n**2 * float(np.sum(DU * DU))
+                rough_u[j] = math.sqrt(_rms_of(DU, r + mean, X, n) ** 2 + trial / (n - 1))
             if j == iterations:
                 break
             A, G = updates[j]
@@ -426,5 +454,11 @@ def predict(
             if noisy:
                 B, Bq = G @ W, G @ V
                 X = M @ X @ M.T + noise_std_n**2 * (B @ B.T) + q_std**2 * (Bq @ Bq.T)
-        out.append(Prediction(rms, free, float(noise_std_n)))
+        out.append(Prediction(rms, free, float(noise_std_n), rough_f, rough_u))
     return out[0] if isinstance(true_loop, control.TransferFunction) else out
+
+
+def _rms_of(A: Array, mean: Array, X: Array, n: int) -> float:
+    """``sqrt(E |A x|² / (N - 1))`` for x of mean ``mean`` and covariance X."""
+    am = A @ mean
+    return math.sqrt(max(float(am @ am + np.sum((A @ X) * A)), 0.0) / max(n - 1, 1))

@@ -35,11 +35,13 @@ that stops a diverging run is :mod:`graspilc.divergence`.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import control
 import numpy as np
 import numpy.typing as npt
+import scipy.optimize
 import scipy.signal
 
 from graspilc import lti
@@ -57,6 +59,11 @@ __all__ = [
     "NormOptimalLaw",
     "NoLearning",
     "make_law",
+    "RINGING_RADIUS",
+    "zero_phase_inverse",
+    "project",
+    "GraspLimits",
+    "ConstrainedLaw",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -124,6 +131,79 @@ def zero_phase(D: control.TransferFunction, x: npt.ArrayLike) -> Array:
     rev = fwd[..., ::-1]
     bwd, _ = scipy.signal.lfilter(b, a, rev, axis=-1, zi=zi * rev[..., :1])
     return np.asarray(bwd[..., ::-1], dtype=float)
+
+
+RINGING_RADIUS = 0.5
+"""Zeros of T with a negative real part beyond this radius are not inverted by
+:func:`zero_phase_inverse`: their inverse is a mode that alternates sign every sample."""
+
+
+def zero_phase_inverse(T: control.TransferFunction) -> control.TransferFunction:
+    """Learning filter ``1/T`` with the zeros it cannot invert smoothly replaced (ZPETC).
+
+    T's zeros outside the unit circle (a non-minimum-phase plant: ``1/T`` grows) and those
+    with a negative real part beyond :data:`RINGING_RADIUS` (the sampling zero near -1 of
+    a zero-order hold: ``1/T`` rings at the Nyquist frequency, its sign flipping every
+    sample) are replaced by their zero-phase counterparts, Tomizuka's zero-phase-error
+    tracking: for each such zero z_i, ``1/(z - z_i)`` becomes ``(1/z - z_i)/(1 - z_i)²``.
+    Then ``L T = Π |e^{jω} - z_i|² / (1 - z_i)²``: real and positive on the unit circle,
+    1 at DC, small where the plant cannot follow, so ``1 - γ L T`` never turns the phase
+    and the feedforward has no ringing mode. It looks one sample further ahead per
+    replaced zero. Equal to ``1/T`` when no zero is replaced.
+
+    Parameters
+    ----------
+    T : control.TransferFunction
+        Designed closed loop (stable, strictly proper).
+
+    Returns
+    -------
+    control.TransferFunction
+        Improper L, applied non-causally by :class:`LearningLaw`.
+    """
+    num, den, dt = lti.parts(T)
+    num = np.trim_zeros(num, "f")
+    zeros = np.roots(num)
+    bad = (np.abs(zeros) >= 1.0) | ((zeros.real < 0) & (np.abs(zeros) > RINGING_RADIUS))
+    kept, replaced = zeros[~bad], zeros[bad]
+    flipped = np.array([1.0], dtype=complex)  # Π (1 - z_i z), descending powers of z
+    for zi in replaced:
+        flipped = np.polymul(flipped, np.array([-zi, 1.0]))
+    scale = float(np.real(np.prod((1.0 - replaced) ** 2))) if replaced.size else 1.0
+    # (1/z - z_i) = z^-1 (1 - z_i z): each replaced zero's z^-1 goes to the denominator
+    shift = np.r_[1.0, np.zeros(replaced.size)]
+    out_num = np.real(np.polymul(den, flipped))
+    out_den = num[0] * scale * np.real(np.polymul(np.poly(kept), shift))
+    return lti.make_tf(out_num, out_den, dt)
+
+
+def project(target: Array, A: Array, b: Array) -> Array:
+    """The point of ``{x : A x <= b}`` nearest to ``target`` (Euclidean).
+
+    A least-distance program, solved exactly by Lawson and Hanson's reduction to
+    non-negative least squares (``scipy.optimize.nnls``; *Solving Least Squares
+    Problems*, ch. 23): with ``x = target + z`` it is ``min |z|`` subject to
+    ``A z <= h``, ``h = b - A target``.
+
+    Raises
+    ------
+    ConvergenceError
+        The set is empty.
+    """
+    h = b - A @ target
+    if np.all(h >= 0.0):
+        return target.copy()
+    n = target.size
+    E = np.vstack([-A.T, -h[None, :]])
+    f = np.zeros(n + 1)
+    f[n] = 1.0
+    w, _ = scipy.optimize.nnls(E, f, maxiter=50 * E.shape[1])
+    res = E @ w - f
+    if abs(res[n]) < 1e-12:
+        raise ConvergenceError(
+            "the constraints on the next feedforward cannot all be met; widen the limits"
+        )
+    return np.asarray(target - res[:n] / res[n], dtype=float)
 
 
 def _pair(feedforward: npt.ArrayLike, error: npt.ArrayLike) -> tuple[Array, Array]:
@@ -419,3 +499,136 @@ def make_law(
     if kind == "none":
         return NoLearning()
     raise DataError(f"expected a law among paper, p-type, norm-optimal, none, found {kind!r}")
+
+
+# --------------------------------------------------------------------------- constraints
+
+
+@dataclass(frozen=True)
+class GraspLimits:
+    """What a grasp's servo command and force must respect, for constrained learning.
+
+    Attributes
+    ----------
+    command_min_deg, command_max_deg : float
+        Servo command relative to contact (degrees): 0 is the contact position (a cable
+        finger cannot push), the maximum is the end of the servo's range.
+    slew_deg : float
+        Largest change of the command from one sample to the next (degrees).
+    force_max_n : float
+        Largest force the learned feedforward may ask for (N), below the board's reflex.
+    """
+
+    command_min_deg: float
+    command_max_deg: float
+    slew_deg: float
+    force_max_n: float
+
+    def __post_init__(self) -> None:
+        if not self.command_min_deg < self.command_max_deg or not self.slew_deg > 0:
+            raise DesignError(
+                f"expected command_min_deg < command_max_deg and slew_deg > 0, found "
+                f"{self.command_min_deg}, {self.command_max_deg}, {self.slew_deg}"
+            )
+        if not self.force_max_n > 0:
+            raise DesignError(f"expected force_max_n > 0, found {self.force_max_n}")
+
+
+LIMIT_NAMES = ("force limit", "end of the servo range", "contact position", "slew limit")
+"""The bounds of :class:`GraspLimits`, in the order :attr:`ConstrainedLaw.met` counts them."""
+
+
+class ConstrainedLaw:
+    """A law whose every update is projected onto what the hand can do.
+
+    After a trial the measured force is ``y = r - e`` and the command the controller
+    computed is ``u = C (r + uf - y)`` (C starts every grasp at rest). The model predicts
+    the next trial from this one: ``y' = y + T δ`` and ``u' = u + C S δ`` for a change δ of
+    the feedforward. The inner law's change δ* is replaced by the δ nearest to it
+    (:func:`project`) for which ``y' <= force_max``, ``command_min <= u' <= command_max``
+    and ``|u'[k+1] - u'[k]| <= slew``. A bound the measured trial already breaks may not be
+    broken further (δ = 0 is always allowed), so the problem is never infeasible, and a
+    feedforward pressing against a limit stops growing there: nothing winds up.
+
+    Parameters
+    ----------
+    law : Law
+        The unconstrained learning law.
+    T, C : control.TransferFunction
+        Designed closed loop (feedforward to force) and feedback controller.
+    CS : control.TransferFunction
+        The loop's ``C/(1 + P C)`` (feedforward to servo command).
+    reference : array_like, shape (N,)
+        Force reference of the trials (N).
+    limits : GraspLimits
+        The bounds.
+    """
+
+    def __init__(
+        self,
+        law: Law,
+        T: control.TransferFunction,
+        C: control.TransferFunction,
+        CS: control.TransferFunction,
+        reference: npt.ArrayLike,
+        limits: GraspLimits,
+    ):
+        self.law = law
+        self.limits = limits
+        self.reference = np.asarray(reference, dtype=float)
+        n = self.reference.size
+        if not 2 <= n <= MAX_LIFTED_SAMPLES:
+            raise ConvergenceError(
+                f"expected 2..{MAX_LIFTED_SAMPLES} samples for constrained learning, found {n}"
+            )
+        self.Cm = lti.lifted(C, n)
+        Um = lti.lifted(CS, n)
+        dU = np.diff(Um, axis=0)
+        self._A = np.vstack([lti.lifted(T, n), Um, -Um, dU, -dU])
+        self.met = dict.fromkeys(LIMIT_NAMES, 0)
+        """How many updates met each bound (for warnings)."""
+
+    def gain_at(self, iteration: int) -> float:
+        """The inner law's gain of the update after trial ``iteration``."""
+        gain_at = getattr(self.law, "gain_at", None)
+        return 1.0 if gain_at is None else float(gain_at(iteration))
+
+    def update(self, feedforward: npt.ArrayLike, error: npt.ArrayLike, iteration: int = 0) -> Array:
+        """The inner law's next feedforward (N), projected onto the limits."""
+        uf, e = _pair(feedforward, error)
+        if uf.shape[-1] != self.reference.size:
+            raise DataError(
+                f"expected trials of {self.reference.size} samples (the reference's), found "
+                f"{uf.shape[-1]}"
+            )
+        target = self.law.update(uf, e, iteration)
+        if uf.ndim == 2:
+            return np.array([self._one(u, t, x) for u, t, x in zip(uf, target, e, strict=True)])
+        return self._one(uf, target, e)
+
+    def _one(self, uf: Array, target: Array, e: Array) -> Array:
+        lim, r = self.limits, self.reference
+        y = r - e
+        u = self.Cm @ (r + uf - y)
+        du = np.diff(u)
+        now = np.concatenate([y, u, -u, du, -du])
+        n, m = y.size, du.size
+        bound = np.concatenate(
+            [
+                np.full(n, lim.force_max_n),
+                np.full(n, lim.command_max_deg),
+                np.full(n, -lim.command_min_deg),
+                np.full(2 * m, lim.slew_deg),
+            ]
+        )
+        room = np.maximum(bound - now, 0.0)  # a bound already broken: no further
+        delta = project(target - uf, self._A, room)
+        hit = self._A @ delta > room - 1e-9 * (1.0 + np.abs(room))
+        spans = (hit[:n], hit[n : 2 * n], hit[2 * n : 3 * n], hit[3 * n :])
+        for name, h in zip(LIMIT_NAMES, spans, strict=True):
+            self.met[name] += int(np.any(h))
+        return uf + delta
+
+    def frequency_map(self, true_loop: control.TransferFunction, omega_rad_s: Array) -> Complex:
+        """The inner law's map: inside the limits the projection changes nothing."""
+        return self.law.frequency_map(true_loop, omega_rad_s)

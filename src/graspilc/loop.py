@@ -84,8 +84,9 @@ class TrialLog:
     reference_n, force_n, feedforward, error_n : ndarray
         Reference (N), measured force (N), learning signal (N), error ``r - y`` (N).
     servo_deg : ndarray
-        Controller output: the servo command relative to contact (degrees), before the
-        hand's limits and quantization (the reading's ``servo_deg`` has what was applied).
+        Controller output: the servo command relative to contact (degrees), between
+        contact and the end of the range, before the hand's slew limit and quantization
+        (the reading's ``servo_deg`` has what was applied).
     contact_deg : ndarray, shape (fingers,)
         Servo position at contact (degrees).
     time_s : ndarray, shape (N,)
@@ -229,6 +230,10 @@ def run_trial(
 ) -> TrialLog:
     """One grasp under force control: approach, then N samples of ``u = C (r + uf - y)``.
 
+    The command stays between the contact position and the end of the servo's range (a
+    cable finger pulls, it cannot push), and C integrates the command it applied, so it
+    never winds up against either bound.
+
     Parameters
     ----------
     hand : Hand
@@ -276,11 +281,15 @@ def run_trial(
 
     watch = _OBSERVER.get()
 
+    # A cable finger cannot push: no command below contact, none beyond the servo's range;
+    # C integrates the command it was allowed (no wind-up against either bound).
+    upper = hand.limits.max_deg - contact
+
     def control_law(k: int, y: Array) -> Array:
         if watch is not None:
             watch(k, n, tuple(int(i) for i in fingers), r[:, k], y)
         e = r[:, k] + uf[:, k] - y
-        return np.array([f.step(e[i : i + 1])[0] for i, f in enumerate(filters)])
+        return np.array([f.step(e[i : i + 1], 0.0, upper[i])[0] for i, f in enumerate(filters)])
 
     log = _run(hand, fingers, contact, reading, control_law, n)
     return TrialLog(

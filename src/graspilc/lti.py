@@ -335,13 +335,21 @@ class DiscreteFilter:
         """Zero the state (no stored past inputs or outputs)."""
         self.state[:] = 0.0
 
-    def step(self, x: npt.ArrayLike) -> Array:
-        """Filter one sample per channel and return the outputs."""
+    def step(
+        self, x: npt.ArrayLike, lower: npt.ArrayLike = -np.inf, upper: npt.ArrayLike = np.inf
+    ) -> Array:
+        """Filter one sample per channel and return the outputs, clipped to the bounds.
+
+        With bounds the filter remembers the clipped output as its past output (the
+        controller's pole at z = 1 integrates what was applied, not what was asked for),
+        so an output held at a bound does not wind up and leaves it as soon as the input
+        asks for less.
+        """
         xs = np.asarray(x, dtype=float)
         s = self.state
         if s.shape[1] == 0:
-            return self.b[0] * xs
-        y = self.b[0] * xs + s[:, 0]
+            return np.clip(self.b[0] * xs, lower, upper)
+        y = np.clip(self.b[0] * xs + s[:, 0], lower, upper)
         s[:, :-1] = s[:, 1:] + np.outer(xs, self.b[1:-1]) - np.outer(y, self.a[1:-1])
         s[:, -1] = self.b[-1] * xs - self.a[-1] * y
         return y

@@ -43,6 +43,8 @@ __all__ = [
     "make_law",
     "learning_design",
     "FingerPlan",
+    "FORCE_MARGIN",
+    "constrained",
     "plant_delay",
     "design_finger",
     "ObjectPlan",
@@ -149,7 +151,15 @@ def make_law(
     cutoff, decay = law_settings(config, learning)
     D = None if cutoff is None else ilc.lowpass(float(cutoff), config.filter_order, float(L.dt))
     if config.law == "paper":
-        return ilc.LearningLaw(L, D, config.gain, decay_from=decay)
+        inverse = (learning or {}).get("choice", {}).get("inverse", config.inverse)
+        return tuning.learning_law(
+            L,
+            None if inverse == "auto" else inverse,
+            cutoff,
+            decay,
+            config.gain,
+            config.filter_order,
+        )
     return ilc.make_law(
         config.law,
         L,
@@ -191,8 +201,30 @@ def learning_design(
         order=config.filter_order,
         cutoff_hz=config.cutoff_hz,
         decay_from=config.decay_from,
+        inverse=config.inverse,
+        effort_price=config.effort_price,
     )
     return ld.as_dict()
+
+
+FORCE_MARGIN = 0.9
+"""The learned feedforward may ask for this fraction of the board's force reflex at most."""
+
+
+def constrained(
+    law: ilc.Law, d: youla.Design, reference: Array, hand: Hand, contact_deg: float
+) -> ilc.ConstrainedLaw:
+    """``law`` with every update projected onto the hand's limits (:class:`ConstrainedLaw`):
+    no command below contact nor past the servo's range, the hand's slew limit, and a
+    force below :data:`FORCE_MARGIN` of its reflex."""
+    lim = hand.limits
+    limits = ilc.GraspLimits(
+        command_min_deg=0.0,
+        command_max_deg=lim.max_deg - contact_deg,
+        slew_deg=lim.max_slew_deg_per_s * hand.period_s,
+        force_max_n=FORCE_MARGIN * lim.force_limit_n,
+    )
+    return ilc.ConstrainedLaw(law, d.T, d.C, tuning.command_map(d.P, d.C), reference, limits)
 
 
 @dataclass
@@ -326,6 +358,8 @@ def plan_object(
         contact = models[f].contact_deg
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
         law = make_law(config, d.L, d.T, learning)
+        if config.constrained:
+            law = constrained(law, d, r_f, hand, contact)
         plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp))
     r = np.array(
         [

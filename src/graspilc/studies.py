@@ -233,6 +233,8 @@ def study(
     rise_s: float = RISE_S,
     decay_from: int | None | str = "auto",
     gain_error: float | None = None,
+    inverse: str = "auto",
+    effort_price: float | None = None,
 ) -> StudyResult:
     """A learning study from plain numbers: design, law, Monte Carlo on the model hand.
 
@@ -246,10 +248,12 @@ def study(
     from the model (:func:`graspilc.tuning.design_learning`) with the noise
     ``noise_std_n`` and a stated gain error ``gain_error`` (default: the larger of
     ``plant_error`` and 0.3, and of ``|plant_gain - 1|``); the other laws take D and γ
-    as given ("auto" meaning no D).
+    as given ("auto" meaning no D) and use T as a model only, so a plant zero outside the
+    unit circle is kept in T (:func:`graspilc.youla.design` with ``invert=False``).
+    ``inverse`` and ``effort_price`` go to the learning design (None: its default).
     """
     P = lti.make_tf(plant_num, plant_den, dt)
-    d = design(P, target_from_poles(poles_s, dt, delay))
+    d = design(P, target_from_poles(poles_s, dt, delay), invert=law == "paper")
     r = force_reference(reference_n, n_samples, dt, rise_s)
     learning = None
     if law == "paper":
@@ -269,6 +273,8 @@ def study(
             cutoff_hz=cutoff_hz,
             decay_from=decay_from,
             converged_from=min(3, iterations),
+            inverse=inverse,
+            effort_price=tuning.EFFORT_PRICE if effort_price is None else effort_price,
         )
         the_law: Law = ld.law(d.L)
         learning = ld.as_dict()

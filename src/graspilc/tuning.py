@@ -13,8 +13,17 @@ lifted) over an uncertainty set of plants around the identified one:
   the converged iterations, on the worst plant of the set (gain extremes);
 - **initial error**: the predicted error of iteration 0.
 
-The choice is the candidate with the smallest worst-case converged error among those
-whose margin is positive and whose converged error is below the initial error. A
+Every candidate also predicts the effort learning costs the servo: the feedforward's RMS
+sample-to-sample change (N) and the servo command's (degrees, as a multiple of
+iteration 0's), over the converged iterations on the nominal plant. The learning filter
+is ``1/T`` or its zero-phase inverse (:func:`graspilc.ilc.zero_phase_inverse`: the zeros
+of T near -1, the zero-order hold's, are not inverted, so the feedforward does not ring
+at the Nyquist frequency).
+
+The choice, among the candidates whose margin is positive and whose converged error is
+below the initial error, is the smoothest feedforward among those whose worst-case
+converged error is within :data:`EFFORT_PRICE` (30 %) of the smallest: the default
+trade-off of error against effort; an ``effort_price`` of 1 chooses on the error alone. A
 candidate that fails either test is never chosen silently: with no acceptable candidate
 the result says so (``acceptable`` False, with the reason), and a setting the user forces
 is reported with the same numbers and a warning.
@@ -38,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import ilc, lti, sysid
-from graspilc.convergence import closed_loop, predict
+from graspilc.convergence import closed_loop, predict, scaled_plant
 from graspilc.errors import DesignError
 
 __all__ = [
@@ -47,11 +56,14 @@ __all__ = [
     "MIN_GAIN_ERROR",
     "DESIGN_ITERATIONS",
     "COVARIANCE_DRAWS",
+    "EFFORT_PRICE",
+    "INVERSES",
     "Uncertainty",
     "stated_uncertainty",
     "fit_uncertainty",
     "Candidate",
     "LearningDesign",
+    "learning_law",
     "design_learning",
 ]
 
@@ -68,6 +80,12 @@ DESIGN_ITERATIONS = 6
 so a campaign that learns on later keeps the law it was designed with."""
 COVARIANCE_DRAWS = 12
 """Plants drawn from the parameter covariance for the robustness check."""
+EFFORT_PRICE = 1.3
+"""Default trade-off: the smoothest feedforward whose predicted converged error is at most
+this multiple of the smallest one (the prediction of the error is pessimistic: on the
+MuJoCo spool this choice measured within 1 % of the error-alone choice)."""
+INVERSES: tuple[str, ...] = ("exact", "zero-phase")
+"""Learning filters: ``1/T``, or its zero-phase inverse (the zeros near -1 not inverted)."""
 
 
 @dataclass(frozen=True)
@@ -186,6 +204,12 @@ class Candidate:
     converged_n: float
     bias_n: float
     noise_amplification: float
+    inverse: str = "exact"
+    feedforward_roughness_n: float = float("nan")
+    """Predicted RMS sample-to-sample change of the converged feedforward (N)."""
+    command_roughness_ratio: float = float("nan")
+    """Predicted RMS sample-to-sample change of the converged servo command over
+    iteration 0's."""
 
     @property
     def acceptable(self) -> bool:
@@ -196,7 +220,8 @@ class Candidate:
         """``D 4 Hz, γ decaying from update 2`` style text."""
         d = "no D" if self.cutoff_hz is None else f"D {self.cutoff_hz:g} Hz"
         s = "constant γ" if self.decay_from is None else f"γ decaying from update {self.decay_from}"
-        return f"{d}, {s}"
+        inv = "L = 1/T" if self.inverse == "exact" else "zero-phase inverse of T"
+        return f"{inv}, {d}, {s}"
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -208,6 +233,9 @@ class Candidate:
             "predicted_converged_n": self.converged_n,
             "predicted_bias_n": self.bias_n,
             "noise_amplification": self.noise_amplification,
+            "inverse": self.inverse,
+            "predicted_feedforward_roughness_n": self.feedforward_roughness_n,
+            "predicted_command_roughness_ratio": self.command_roughness_ratio,
             "acceptable": self.acceptable,
         }
 
@@ -244,6 +272,9 @@ class LearningDesign:
     uncertainty: Uncertainty
     forced: bool
     converged_from: int
+    effort_price: float = EFFORT_PRICE
+    error_alone: Candidate | None = None
+    """The candidate the error alone would choose (None: the same as the choice)."""
 
     @property
     def acceptable(self) -> bool:
@@ -270,14 +301,9 @@ class LearningDesign:
         return f"{what} ({c.describe()}): " + "; ".join(why)
 
     def law(self, L: control.TransferFunction) -> ilc.LearningLaw:
-        """The paper's law with this design's D, γ and schedule."""
-        dt = float(L.dt)
-        D = (
-            None
-            if self.choice.cutoff_hz is None
-            else ilc.lowpass(self.choice.cutoff_hz, self.order, dt)
-        )
-        return ilc.LearningLaw(L, D, self.gain, decay_from=self.choice.decay_from)
+        """The paper's law with this design's learning filter, D, γ and schedule."""
+        c = self.choice
+        return learning_law(L, c.inverse, c.cutoff_hz, c.decay_from, self.gain, self.order)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready: the choice, its predictions and margin, every candidate."""
@@ -293,15 +319,56 @@ class LearningDesign:
             },
             "forced": self.forced,
             "converged_from": self.converged_from,
+            "effort_price": self.effort_price,
+            "error_alone": None if self.error_alone is None else self.error_alone.as_dict(),
             "acceptable": self.acceptable,
             "warning": self.warning(),
             "candidates": [c.as_dict() for c in self.candidates],
         }
 
 
-def _scaled(P: control.TransferFunction, g: float) -> control.TransferFunction:
-    num, den, dt = lti.parts(P)
-    return lti.make_tf(g * num, den, dt)
+def learning_law(
+    L: control.TransferFunction,
+    inverse: str | None,
+    cutoff_hz: float | None,
+    decay_from: int | None,
+    gain: float,
+    order: int,
+) -> ilc.LearningLaw:
+    """The paper's law from ``L = 1/T`` with a chosen learning filter, D and schedule.
+
+    Parameters
+    ----------
+    L : control.TransferFunction
+        ``1/T`` of the design.
+    inverse : {"exact", "zero-phase"} or None
+        ``1/T`` itself, or :func:`graspilc.ilc.zero_phase_inverse` of T (None: exact).
+    cutoff_hz, decay_from : float or None, int or None
+        D's cutoff (Hz; None: no D) and the first decaying update (None: constant γ).
+    gain : float
+        γ of the first updates.
+    order : int
+        Order of D.
+    """
+    dt = float(L.dt)
+    D = None if cutoff_hz is None else ilc.lowpass(float(cutoff_hz), order, dt)
+    if inverse in (None, "exact"):
+        return ilc.LearningLaw(L, D, gain, decay_from=decay_from)
+    if inverse != "zero-phase":
+        raise DesignError(f"expected a learning filter among {list(INVERSES)}, found {inverse!r}")
+    num, den, _ = lti.parts(L)
+    T = lti.make_tf(den, num, dt)
+    return ilc.LearningLaw(ilc.zero_phase_inverse(T), D, gain, decay_from=decay_from)
+
+
+def command_map(
+    P: control.TransferFunction, C: control.TransferFunction
+) -> control.TransferFunction:
+    """The loop's ``C/(1 + P C)``: from ``r + uf - n`` to the servo command (degrees/N)."""
+    from graspilc.youla import closed_loop_maps
+
+    num, den = closed_loop_maps(P, C)["CS"]
+    return lti.make_tf(num, den, float(P.dt))
 
 
 def _evaluate(
@@ -314,13 +381,16 @@ def _evaluate(
     noise_std_n: float,
     converged_from: int,
     omega: Array,
+    inverse: str,
+    command_maps: Sequence[control.TransferFunction],
 ) -> Candidate:
     bound = max(float(np.max(np.abs(law.frequency_map(T, omega)))) for T in robust_loops)
-    preds = predict(law, list(loops), reference, iterations, noise_std_n)
+    preds = predict(law, list(loops), reference, iterations, noise_std_n, command_maps=command_maps)
     assert isinstance(preds, list)
     conv = [p.converged_n(converged_from) for p in preds]
     worst = int(np.argmax(conv))
     nominal = preds[0]
+    rough_f, rough_u = nominal.converged_roughness(converged_from)
     noise_amp = (
         math.sqrt(max(nominal.error_norms[-1] ** 2 - nominal.noise_free_norms[-1] ** 2, 0.0))
         / (noise_std_n * math.sqrt(reference.size))
@@ -335,6 +405,9 @@ def _evaluate(
         float(conv[worst]),
         float(nominal.noise_free_norms[-1]),
         float(noise_amp),
+        inverse,
+        rough_f,
+        rough_u / nominal.command_roughness[0],
     )
 
 
@@ -352,6 +425,8 @@ def design_learning(
     cutoff_hz: float | None | str = "auto",
     decay_from: int | None | str = "auto",
     converged_from: int = 3,
+    inverse: str = "auto",
+    effort_price: float = EFFORT_PRICE,
 ) -> LearningDesign:
     """Choose D's cutoff (or none) and the gain schedule from the model (module notes).
 
@@ -376,7 +451,15 @@ def design_learning(
         Forcing both skips the search but still predicts and warns.
     converged_from : int
         First iteration of the converged average (the campaigns use 3..K).
+    inverse : {"auto", "exact", "zero-phase"}
+        The learning filter, or "auto" to choose it with D and the schedule.
+    effort_price : float
+        The trade-off (>= 1): the smoothest feedforward among the acceptable candidates
+        whose predicted converged error is within this multiple of the smallest; 1 chooses
+        on the error alone.
     """
+    if not (math.isfinite(effort_price) and effort_price >= 1.0):
+        raise DesignError(f"expected an effort price >= 1, found {effort_price}")
     r = np.asarray(reference, dtype=float)
     dt = float(P.dt)
     nyquist = 0.5 / dt
@@ -384,6 +467,9 @@ def design_learning(
     loops = [closed_loop(P, C)] + [closed_loop(P, C, 1.0 + s * g) for s in (-1.0, 1.0)]
     loops = loops if g > 0 else loops[:1]
     robust = loops + [closed_loop(Pi, C) for Pi in uncertainty.plants]
+    maps = [command_map(P, C)] + [
+        command_map(scaled_plant(P, 1.0 + s * g), C) for s in (-1.0, 1.0)
+    ][: len(loops) - 1]
     omega = lti.nyquist_grid(dt, 600)
     cut_options: list[float | None] = (
         [None] + [c for c in CUTOFFS_HZ if c < 0.8 * nyquist]
@@ -395,18 +481,35 @@ def design_learning(
         if decay_from == "auto"
         else [None if decay_from is None else int(decay_from)]
     )
-    forced = cutoff_hz != "auto" and decay_from != "auto"
+    inverse_options = list(INVERSES) if inverse == "auto" else [inverse]
+    forced = cutoff_hz != "auto" and decay_from != "auto" and inverse != "auto"
     cands = []
-    for c in cut_options:
-        D = None if c is None else ilc.lowpass(c, order, dt)
-        for m in decay_options:
-            law = ilc.LearningLaw(L, D, gain, decay_from=m)
-            cands.append(
-                _evaluate(law, c, loops, robust, r, iterations, noise_std_n, converged_from, omega)
-            )
+    for inv in inverse_options:
+        for c in cut_options:
+            for m in decay_options:
+                law = learning_law(L, inv, c, m, gain, order)
+                cands.append(
+                    _evaluate(
+                        law,
+                        c,
+                        loops,
+                        robust,
+                        r,
+                        iterations,
+                        noise_std_n,
+                        converged_from,
+                        omega,
+                        inv,
+                        maps,
+                    )
+                )
     good = [c for c in cands if c.acceptable]
+    alone = None
     if good:
-        choice = min(good, key=lambda c: c.converged_n)
+        best = min(good, key=lambda c: c.converged_n)
+        near = [c for c in good if c.converged_n <= effort_price * best.converged_n]
+        choice = min(near, key=lambda c: (c.feedforward_roughness_n, c.converged_n))
+        alone = None if choice is best else best
     else:  # the most robust, never silently: warning() says why it fails
         choice = max(cands, key=lambda c: (c.margin, -c.converged_n))
     return LearningDesign(
@@ -418,4 +521,6 @@ def design_learning(
         uncertainty,
         forced,
         int(converged_from),
+        float(effort_price),
+        alone,
     )

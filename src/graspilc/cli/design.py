@@ -15,10 +15,98 @@ from rich.markup import escape
 from graspilc.cli.options import check_range, floats
 from graspilc.cli.output import console, err_console, fail, print_json, run_or_fail
 
-__all__ = ["design", "print_learning", "reproduce", "simulate"]
+__all__ = [
+    "design",
+    "law_prediction",
+    "print_learning",
+    "print_prediction",
+    "reproduce",
+    "simulate",
+]
 
 PLANT_NUM = "0.7902,0.6208"
 PLANT_DEN = "1,-0.9748,0.3442"
+LAWS = ("paper", "p-type", "norm-optimal", "none")
+LAW_HELP = "Learning law: paper, p-type, norm-optimal, none."
+INVERSE_HELP = "Learning filter of the paper's law: auto (designed), exact (1/T) or zero-phase."
+EFFORT_HELP = (
+    "Trade-off of error against effort: the smoothest feedforward whose predicted converged "
+    "error is within this multiple of the smallest (1: the error alone)."
+)
+PTYPE_GAIN = 0.5
+"""The P-type gain k of every command (campaigns and simulate): at 1.0 it ends above
+iteration 0 on lightly damped plants."""
+EFFORT_PRICE = 1.3
+"""The default trade-off (:data:`graspilc.tuning.EFFORT_PRICE`)."""
+INVERSES = ("exact", "zero-phase")
+
+
+def check_choice(option: str, value: str, allowed: tuple[str, ...]) -> None:
+    """Exit 2 unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        fail(f"{option}: expected one of {', '.join(allowed)}, found {value!r}")
+
+
+def law_prediction(
+    d: Any,
+    law: str,
+    reference: Any,
+    noise_n: float,
+    gain_error: float,
+    iterations: int,
+    gain: float,
+    step_weight: float,
+    input_weight: float,
+) -> dict[str, Any]:
+    """A law other than the paper's on the design's T: its predicted error and roughness on
+    the nominal plant and at the gain extremes (N, N, × iteration 0)."""
+    from graspilc import ilc, tuning
+    from graspilc.convergence import closed_loop, predict, scaled_plant
+
+    the_law = ilc.make_law(
+        law,  # type: ignore[arg-type]
+        d.L,
+        d.T,
+        len(reference),
+        gain=gain,
+        input_weight=input_weight,
+        step_weight=step_weight,
+    )
+    rows = []
+    for g in (1.0, 1.0 - gain_error, 1.0 + gain_error):
+        p = predict(
+            the_law,
+            closed_loop(d.P, d.C, g),
+            reference,
+            iterations,
+            noise_n,
+            command_maps=[tuning.command_map(scaled_plant(d.P, g), d.C)],
+        )
+        assert not isinstance(p, list)
+        ruf, ru = p.converged_roughness(min(3, iterations))
+        rows.append(
+            {
+                "plant_gain": g,
+                "predicted_initial_n": float(p.error_norms[0]),
+                "predicted_converged_n": p.converged_n(min(3, iterations)),
+                "predicted_feedforward_roughness_n": ruf,
+                "predicted_command_roughness_ratio": ru / float(p.command_roughness[0]),
+            }
+        )
+    return {"law": law, "kept_zeros": [str(z) for z in d.kept_zeros], "plants": rows}
+
+
+def print_prediction(prediction: dict[str, Any]) -> None:
+    """One line per plant gain: a non-paper law's predicted error and roughness."""
+    for row in prediction["plants"]:
+        console.print(
+            f"{prediction['law']} at plant gain {row['plant_gain']:.2g}: predicted converged "
+            f"error {row['predicted_converged_n']:.3g} N (from {row['predicted_initial_n']:.3g}"
+            f" N), feedforward roughness {row['predicted_feedforward_roughness_n']:.3g} N, "
+            f"servo command roughness {row['predicted_command_roughness_ratio']:.2f} × "
+            "iteration 0's",
+            highlight=False,
+        )
 
 
 def reproduce(
@@ -78,14 +166,23 @@ def design(
     no_filter: bool = typer.Option(False, "--no-filter", help="Force no D."),
     decay_from: int | None = typer.Option(None, help="Force the first decaying update."),
     constant_gain: bool = typer.Option(False, "--constant-gain", help="Force a constant γ."),
+    law: str = typer.Option("paper", help=LAW_HELP),
+    inverse: str = typer.Option("auto", help=INVERSE_HELP),
+    effort_price: float = typer.Option(EFFORT_PRICE, help=EFFORT_HELP),
+    step_weight: float = typer.Option(1e-3, help="Norm-optimal step weight λ."),
+    input_weight: float = typer.Option(0.0, help="Norm-optimal input weight ρ."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
 ) -> None:
     """Design Q, C and L from a plant and a target closed loop, and the learning filter.
 
-    D (a cutoff or none) and the gain schedule are chosen from the model, a stated gain
-    error and the noise: the candidate with the smallest predicted converged error among
-    those that converge monotonically on every plant of the uncertainty set and end below
-    the initial error (the table lists them all).
+    For the paper's law, the learning filter (1/T or its zero-phase inverse), D (a cutoff
+    or none) and the gain schedule are chosen from the model, a stated gain error and
+    the noise: among the candidates that converge monotonically on every plant of the
+    uncertainty set and end below the initial error, the smoothest feedforward whose
+    predicted converged error is within --effort-price of the smallest (the table lists
+    them all, with the predicted roughness of the feedforward and the servo command).
+    The other laws use T as a model only: a plant zero outside the unit circle is kept
+    in T (norm-optimal handles it), and their prediction is printed.
     """
     from graspilc.lti import make_tf
     from graspilc.youla import design as build
@@ -106,7 +203,9 @@ def design(
             Co = make_tf(
                 floats(baseline_num, "--baseline-num"), floats(baseline_den, "--baseline-den"), dt
             )
-        d = build(P, T, Co)
+        check_choice("--law", law, LAWS)
+        check_choice("--inverse", inverse, ("auto", *INVERSES))
+        d = build(P, T, Co, invert=law == "paper")
         out = d.as_dict()
         from graspilc import tuning
         from graspilc.loop import force_reference
@@ -115,11 +214,18 @@ def design(
             fail("give --cutoff-hz or --no-filter, not both")
         if constant_gain and decay_from is not None:
             fail("give --decay-from or --constant-gain, not both")
+        r = force_reference(reference_n, samples, dt, rise_s)
+        if law != "paper":
+            out["learning"] = None
+            out["prediction"] = law_prediction(
+                d, law, r, noise_n, gain_error, iterations, gain, step_weight, input_weight
+            )
+            return out
         ld = tuning.design_learning(
             d.P,
             d.C,
             d.L,
-            force_reference(reference_n, samples, dt, rise_s),
+            r,
             noise_std_n=noise_n,
             uncertainty=tuning.stated_uncertainty(gain_error),
             iterations=iterations,
@@ -127,6 +233,8 @@ def design(
             cutoff_hz=None if no_filter else ("auto" if cutoff_hz is None else cutoff_hz),
             decay_from=None if constant_gain else ("auto" if decay_from is None else decay_from),
             converged_from=min(3, iterations),
+            inverse=inverse,
+            effort_price=effort_price,
         )
         out["learning"] = ld.as_dict()
         if reduce is not None:
@@ -159,25 +267,35 @@ def design(
     from rich.table import Table
 
     learning = out["learning"]
+    if learning is None:
+        print_prediction(out["prediction"])
+        return
     if learning["candidates"]:
         table = Table(
+            "L",
             "D",
             "γ",
             "margin",
             "predicted converged (N)",
             "bias (N)",
             "noise × σ√N",
+            "Δuf RMS (N)",
+            "Δu × it. 0",
             "acceptable",
-            title="learning filter candidates (worst plant of the uncertainty set)",
+            title="learning filter candidates (worst plant of the uncertainty set; "
+            "roughness: RMS sample-to-sample change, nominal plant)",
         )
         for cand in learning["candidates"]:
             table.add_row(
+                "1/T" if cand["inverse"] == "exact" else "zero-phase",
                 "none" if cand["cutoff_hz"] is None else f"{cand['cutoff_hz']:g} Hz",
                 "constant" if cand["decay_from"] is None else f"decays from {cand['decay_from']}",
                 f"{cand['margin']:.3f}",
                 f"{cand['predicted_converged_n']:.3f}",
                 f"{cand['predicted_bias_n']:.3f}",
                 f"{cand['noise_amplification']:.2f}",
+                f"{cand['predicted_feedforward_roughness_n']:.3g}",
+                f"{cand['predicted_command_roughness_ratio']:.2f}",
                 "yes" if cand["acceptable"] else "[red]no[/]",
             )
         console.print(table)
@@ -190,8 +308,12 @@ def simulate(
     dt: float = typer.Option(0.0568, help="Sample period (s)."),
     poles: str = typer.Option("-3,-3", help="Continuous target poles (rad/s), e.g. --poles=-3,-3."),
     delay: int = typer.Option(1, help="Extra samples of delay in the target."),
-    law: str = typer.Option("paper", help="Learning law: paper, p-type, norm-optimal, none."),
-    gain: float = typer.Option(1.0, help="Learning gain γ (the P-type gain for p-type)."),
+    law: str = typer.Option("paper", help=LAW_HELP),
+    gain: float | None = typer.Option(
+        None, help=f"Learning gain: γ of the paper's law (1.0), k of p-type ({PTYPE_GAIN})."
+    ),
+    inverse: str = typer.Option("auto", help=INVERSE_HELP),
+    effort_price: float = typer.Option(EFFORT_PRICE, help=EFFORT_HELP),
     cutoff_hz: float | None = typer.Option(
         None, help="Cutoff of the zero-phase Butterworth D (Hz; default: designed from the model)."
     ),
@@ -228,9 +350,10 @@ def simulate(
     """Learning study on the model-based hand: error norm per iteration vs the analysis."""
     from graspilc.studies import study
 
-    laws = ("paper", "p-type", "norm-optimal", "none")
-    if law not in laws:
-        fail(f"--law: expected one of {', '.join(laws)}, found {law!r}")
+    check_choice("--law", law, LAWS)
+    check_choice("--inverse", inverse, ("auto", *INVERSES))
+    if gain is None:
+        gain = PTYPE_GAIN if law == "p-type" else 1.0
     check_range("--runs", runs, 1, 10000)
     check_range("--iterations", iterations, 0, 1000)
     check_range("--samples", samples, 10, 2000)
@@ -264,6 +387,8 @@ def simulate(
             input_weight=input_weight,
             step_weight=step_weight,
             servo_resolution_deg=servo_resolution,
+            inverse=inverse,
+            effort_price=effort_price,
         )
     )
     out = result.as_dict()
@@ -323,8 +448,21 @@ def print_learning(learning: dict[str, Any]) -> None:
         f"{learning['noise_std_n']:.3g} N): predicted converged error "
         f"{c['predicted_converged_n']:.3g} N (iterations {learning['converged_from']}-, "
         f"from {c['predicted_initial_n']:.3g} N), bias {c['predicted_bias_n']:.3g} N, noise "
-        f"amplification {c['noise_amplification']:.3g} × σ√N, robustness margin {c['margin']:.3g}",
+        f"amplification {c['noise_amplification']:.3g} × σ√N, robustness margin {c['margin']:.3g}; "
+        f"feedforward roughness {c['predicted_feedforward_roughness_n']:.3g} N, servo command "
+        f"roughness {c['predicted_command_roughness_ratio']:.2f} × iteration 0's",
         highlight=False,
     )
+    alone = learning.get("error_alone")
+    if alone:
+        console.print(
+            f"  on the error alone: {alone['describe']}, predicted "
+            f"{alone['predicted_converged_n']:.3g} N with feedforward roughness "
+            f"{alone['predicted_feedforward_roughness_n']:.3g} N, servo command "
+            f"{alone['predicted_command_roughness_ratio']:.2f} × (trade-off: within "
+            f"{learning['effort_price']:g} × its error, the smoothest; --effort-price 1 "
+            "chooses on the error alone)",
+            highlight=False,
+        )
     if learning.get("warning"):
         err_console.print(f"[bold yellow]warning:[/] {escape(learning['warning'])}")
