@@ -207,9 +207,11 @@ def test_convergence_criterion_stops_runs_and_records_why(tmp_path):
     assert all(r.iterations < 9 for r in runs)
 
 
-def test_divergence_guard_stops_a_run_that_learns_too_hard(tmp_path):
-    # γ = 2.6 on a near-exact model: 1 - γ L T = -1.6, the error grows 60 % per iteration
-    # (a low reference keeps the overshoot below the force reflex).
+def test_a_gain_that_learns_too_hard_is_held_by_the_limits_and_warned(tmp_path):
+    # γ = 2.6 on a near-exact model: 1 - γ L T = -1.6, the unconstrained error grows until
+    # the force reflex spoils every grasp. Projected onto the hand's limits, no grasp trips
+    # the reflex and the error stays bounded (nothing winds up), and the summary says it
+    # ends above iteration 0. (The divergence guard itself: tests/test_divergence.py.)
     cfg = make_config(
         {
             "backend": "lti",
@@ -219,15 +221,18 @@ def test_divergence_guard_stops_a_run_that_learns_too_hard(tmp_path):
             "gain": 2.6,
             "cutoff_hz": None,
             "reference_n": 4.0,
+            "inverse": "exact",
         }
     )
     with Store(tmp_path / "s.sqlite") as db:
         cid = campaign.start(cfg, db)
-        (run,) = db.runs(cid)
-        state = db.run_state(cid, "spool", "thumb", 0)
-    assert run.stop_reason is not None and "grew by more than 20%" in run.stop_reason
-    assert run.iterations < 9
-    assert state is not None and state.guard["tripped"] is True
+        out = campaign.summary(db, cid)
+    its = out["objects"]["spool"]["iterations"]
+    assert all(it["runs"] == 1 and it["failed"] == 0 for it in its)
+    means = [it["error_norm_mean"] for it in its]
+    assert max(means[3:]) < 2.0 * means[0]
+    warnings = out["objects"]["spool"]["fingers"]["thumb"]["warnings"]
+    assert any("the error ends above iteration 0" in w for w in warnings)
 
 
 class FaultOnce:
@@ -274,7 +279,8 @@ def test_a_damaged_grasp_is_stored_as_failed_and_never_learned_from(tmp_path):
 
 
 def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
-    # γ = 3 overshoots into the force reflex at once: every later grasp would fail alike.
+    # γ = 3 overshoots into the force reflex at once: every later grasp would fail alike
+    # (unconstrained: the projection onto the limits would keep it below the reflex).
     cfg = make_config(
         {
             "backend": "lti",
@@ -283,6 +289,8 @@ def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
             "iterations": 8,
             "gain": 3.0,
             "cutoff_hz": None,
+            "inverse": "exact",
+            "constrained": False,
         }
     )
     with Store(tmp_path / "s.sqlite") as db:
@@ -298,7 +306,15 @@ def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
 def test_resume_after_three_failed_grasps_ends_as_the_uninterrupted_run(tmp_path):
     # Learn to iteration 3 (three failed grasps, the last one at K: no stop yet), then on
     # to 8: the resumed run must stop where a campaign planned to 8 stopped.
-    fields = {"backend": "lti", "objects": ["spool"], "runs": 1, "gain": 3.0, "cutoff_hz": None}
+    fields = {
+        "backend": "lti",
+        "objects": ["spool"],
+        "runs": 1,
+        "gain": 3.0,
+        "cutoff_hz": None,
+        "inverse": "exact",
+        "constrained": False,
+    }
     with Store(tmp_path / "a.sqlite") as db:
         cid = campaign.start(make_config(fields | {"iterations": 3}), db)
         assert db.runs(cid)[0].stop_reason is None
@@ -371,6 +387,9 @@ def test_json_is_strict_when_every_run_of_an_iteration_failed(tmp_path):
             "--gain",
             "3",
             "--no-filter",
+            "--inverse",
+            "exact",
+            "--no-constraints",
             "--store",
             str(tmp_path / "s.sqlite"),
             "--json",

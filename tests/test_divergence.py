@@ -63,3 +63,28 @@ def test_guard_state_round_trips_through_json_and_resumes():
     assert straight.best_iteration == 1
     with pytest.raises(DataError, match="to_dict"):
         divergence.DivergenceGuard.from_dict({"growth": 0.05})
+
+
+def test_named_causes_count_what_the_grasps_show():
+    from graspilc.divergence import named_causes
+
+    n = 20
+    ok = np.full(n, 2.0)
+    at_contact = np.r_[np.full(5, 1.0), np.zeros(n - 5)]  # held at contact from sample 5
+    at_top = np.full(n, 7.5)
+    starts = [np.r_[y0, np.full(n - 1, 5.0)] for y0 in (0.2, 0.6, 0.25, 0.7)]
+    out = named_causes(
+        starts,
+        [ok, at_contact, at_top, ok],
+        [20.0, 2.0, 1.0, 1.5],
+        ["faults: FORCE_LIMIT", "faults: LOST_FRAMES"],
+        command_max_deg=7.5,
+    )
+    text = "\n".join(out)
+    assert "reflex tripped on 1 of 6 grasps" in text
+    assert "held at the contact position on 1 of 6 grasps" in text
+    assert "end of the servo's range on 1 of 6 grasps" in text
+    assert "varies from grasp to grasp (0.2-0.7 N" in text
+    assert "rises again after its minimum (1 N at iteration 2, 1.5 N at iteration 3)" in text
+    quiet = named_causes([np.full(n, 5.0)] * 3, [ok] * 3, [20.0, 2.0, 1.0], [], 7.5)
+    assert quiet == []

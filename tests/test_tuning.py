@@ -72,11 +72,13 @@ def test_design_chooses_no_fixed_2hz_d_on_the_new_users_plant():
     fixed = by[("exact", 2.0, None)]  # the old default: a predicted converged error of 10 N
     assert fixed.converged_n > 8.0
     assert ld.choice.converged_n < 1.0 and ld.choice.margin > 0.5
-    # the default trade-off: the smoothest within EFFORT_PRICE of the smallest error
-    best = min(c.converged_n for c in ld.candidates if c.acceptable)
-    near = [c for c in ld.candidates if c.acceptable and c.converged_n <= 1.3 * best]
-    assert ld.choice.converged_n <= tuning.EFFORT_PRICE * best
+    # the default trade-off: the zero-phase inverse, the smoothest within 10 % of its best
+    smooth = [c for c in ld.candidates if c.acceptable and c.inverse == "zero-phase"]
+    least = min(c.converged_n for c in smooth)
+    near = [c for c in smooth if c.converged_n <= 1.1 * least]
+    assert ld.choice.inverse == "zero-phase" and ld.choice.converged_n <= 1.1 * least
     assert ld.choice.feedforward_roughness_n == min(c.feedforward_roughness_n for c in near)
+    best = min(c.converged_n for c in ld.candidates if c.acceptable)
     alone = ld.error_alone if ld.error_alone is not None else ld.choice
     assert alone.converged_n == best
 
@@ -217,3 +219,20 @@ def test_design_reports_the_learning_filter_choice():
     assert forced["learning"]["forced"] and forced["learning"]["choice"]["cutoff_hz"] == 2.0
     # on the paper's plant a fixed 2 Hz D leaves a bias of about 3-4 N on an ideal hand
     assert forced["learning"]["choice"]["predicted_bias_n"] > 3.0
+
+
+def test_simulate_names_what_the_linear_prediction_leaves_out():
+    """A plant four times the paper's gain: one 0.1-degree servo step is 1.5 N; a plant
+    zero at -0.96: C rings there. Both are named; the paper's plant names nothing."""
+    from graspilc.studies import plant_causes
+
+    dt = 0.0568
+
+    def causes(num):
+        return plant_causes(_design(num, (1.0, -0.9748, 0.3442), dt, (-3.0, -3.0)), 0.1)
+
+    assert causes((0.7902, 0.6208)) == []
+    (step,) = causes((3.16, 2.48))
+    assert "one servo step (0.1 degrees) is 1.5 N" in step
+    (ring,) = causes((0.5, 0.48))
+    assert "C has a pole at z = (-0.96" in ring

@@ -26,6 +26,7 @@ from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from typing import Any
 
+import control
 import numpy as np
 
 from graspilc import tuning, youla
@@ -33,7 +34,7 @@ from graspilc.config import CampaignConfig
 from graspilc.errors import ConfigError, GraspilcError
 from graspilc.hands.base import SAMPLE_PERIOD_S, Hand
 from graspilc.learning_run import learn, run_states
-from graspilc.lti import make_tf
+from graspilc.lti import make_tf, relative_degree
 from graspilc.parallel import Pool
 from graspilc.planning import (
     REFUSED,
@@ -89,12 +90,22 @@ def check(config: CampaignConfig) -> None:
             reference_n(config, obj, f)
     if config.backend == "serial" and config.port is None:
         raise ConfigError(_NO_PORT)
-    T = youla.target_from_poles(config.poles, SAMPLE_PERIOD_S, config.delay)
-    d = youla.design(make_tf(*PAPER_PLANT, SAMPLE_PERIOD_S), T)
+    P = lti_plant(config) if config.backend == "lti" else make_tf(*PAPER_PLANT, SAMPLE_PERIOD_S)
+    T = youla.target_from_poles(config.poles, float(P.dt), config.delay + relative_degree(P) - 1)
+    d = youla.design(P, T, invert=config.law == "paper")
     make_law(config, d.L, d.T)
 
 
 _NO_PORT = "port: the serial backend needs --port PORT, found none; `graspilc ports` lists them"
+
+
+def lti_plant(config: CampaignConfig) -> control.TransferFunction:
+    """The lti backend's plant: the paper's, or the configuration's own (its ``plant_delay``
+    extra samples of input delay included)."""
+    if config.plant_num is None or config.plant_den is None:
+        return make_tf(*PAPER_PLANT, SAMPLE_PERIOD_S)
+    den = np.r_[config.plant_den, np.zeros(config.plant_delay)]
+    return make_tf(config.plant_num, den, config.plant_dt)
 
 
 def make_hand(config: CampaignConfig, object_name: str) -> Hand:
@@ -111,10 +122,10 @@ def make_hand(config: CampaignConfig, object_name: str) -> Hand:
     if config.backend == "lti":
         from graspilc.hands.lti import LtiHand
 
-        # The published thumb-on-spool plant for every object, driven at the resolution
-        # the firmware commands the servo with (writeMicroseconds: 1 us is about 0.1 deg).
+        # The published thumb-on-spool plant for every object (or your own), driven at the
+        # resolution the firmware commands the servo with (1 us is about 0.1 deg).
         return LtiHand(
-            plant=make_tf(*PAPER_PLANT, 0.0568),
+            plant=lti_plant(config),
             seed=config.seed,
             noise_std_n=noise,
             servo_resolution_deg=config.servo_resolution_deg,
@@ -329,6 +340,27 @@ def learning_warnings(
     return out
 
 
+def grasp_causes(
+    store: Store, cid: int, obj: str, finger: str, iterations: Sequence[Mapping[str, Any]]
+) -> list[str]:
+    """Where the finger's grasps left the linear prediction (:func:`divergence.named_causes`)."""
+    from graspilc.divergence import named_causes
+    from graspilc.hands.base import SafetyLimits
+
+    runs = store.iterations(cid).get((obj, finger), {})
+    grasps = [it for run in runs.values() for it in run.values()]
+    good = [it for it in grasps if it.status == "ok"]
+    m = store.model(cid, obj, finger)
+    top = SafetyLimits().max_deg - m.contact_deg if m is not None else float("inf")
+    return named_causes(
+        [it.force for it in good],
+        [it.servo for it in good],
+        [float(it["error_norm_mean"]) for it in iterations if it["runs"]],
+        [it.note for it in grasps if it.status != "ok"],
+        top,
+    )
+
+
 def summary(store: Store, cid: int) -> dict[str, Any]:
     """Error norm per iteration per object, recomputed from the stored arrays.
 
@@ -363,6 +395,7 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             d = store.design(cid, name, f)
             entry["learning"] = None if d is None else d.checks.get("learning")
             entry["warnings"] = learning_warnings(entry["iterations"], entry["learning"])
+            entry["warnings"] += grasp_causes(store, cid, name, f, entry["iterations"])
         first = next((f for f in info.config["fingers"] if f in o["fingers"]), None)
         o["iterations"] = o["fingers"][first]["iterations"] if first else []
     return {"campaign": cid, "status": info.status, "objects": objects}

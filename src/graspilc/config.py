@@ -73,7 +73,7 @@ class CampaignConfig(BaseModel):
         "auto", description="learning filter: 1/T, its zero-phase inverse, or designed"
     )
     effort_price: float = Field(
-        1.3,
+        1.1,
         ge=1,
         le=10,
         description="trade-off: the smoothest feedforward whose predicted converged error "
@@ -102,6 +102,18 @@ class CampaignConfig(BaseModel):
         0.2,
         ge=0,
         description="guard: relative growth of the error norm, twice in a row; None: no guard",
+    )
+    plant_num: list[float] | None = Field(
+        None, min_length=1, max_length=20, description="lti backend's plant numerator (z)"
+    )
+    plant_den: list[float] | None = Field(
+        None, min_length=2, max_length=21, description="lti backend's plant denominator (z)"
+    )
+    plant_dt: float = Field(
+        0.0568, gt=0, le=1, description="lti backend's sample period (s), with plant_num"
+    )
+    plant_delay: int = Field(
+        0, ge=0, le=20, description="samples of input delay added to the lti backend's plant"
     )
     seed: int = Field(0, ge=0, le=MAX_SEED)
     port: str | None = None
@@ -155,6 +167,41 @@ class CampaignConfig(BaseModel):
                 f"ptype_gain is the p-type law's gain, found ptype_gain {self.ptype_gain} "
                 f"with law {self.law!r}: give law = 'p-type', or leave ptype_gain out"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _plant_is_the_lti_backends(self) -> CampaignConfig:
+        """Your own plant: numerator and denominator together, on the lti backend only."""
+        own = self.plant_num is not None or self.plant_den is not None
+        rest = self.plant_dt != 0.0568 or self.plant_delay != 0
+        if (own or rest) and self.backend != "lti":
+            raise ValueError(
+                f"plant_num, plant_den, plant_dt and plant_delay define the lti backend's "
+                f"plant, found backend {self.backend!r}: add --backend lti, or leave them out"
+            )
+        if (self.plant_num is None) != (self.plant_den is None):
+            raise ValueError(
+                "give both plant_num and plant_den (descending powers of z), or neither "
+                "(the paper's thumb-on-spool plant)"
+            )
+        if rest and not own:
+            raise ValueError(
+                "plant_dt and plant_delay go with your own plant_num and plant_den; the "
+                "paper's plant has dt 0.0568 s and no extra delay"
+            )
+        if self.plant_num is not None and self.plant_den is not None:
+            if self.plant_den[0] == 0:
+                raise ValueError(
+                    f"plant_den must start with a non-zero z^n, found {self.plant_den}"
+                )
+            if len(self.plant_num) >= len(self.plant_den):
+                raise ValueError(
+                    f"the plant must be strictly proper (a servo command acts one sample "
+                    f"later): numerator degree {len(self.plant_num) - 1} must be below "
+                    f"denominator degree {len(self.plant_den) - 1}"
+                )
+            if not any(self.plant_num):
+                raise ValueError("plant_num is all zeros: no force would follow the servo")
         return self
 
     @model_validator(mode="after")

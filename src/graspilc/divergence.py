@@ -5,10 +5,14 @@ lets the error grow from grasp to grasp. :class:`DivergenceGuard` watches each t
 error norm, trips after a few consecutive increases, and keeps the feedforward of the
 lowest error seen, which the campaign then uses instead of the law's update. Its state
 is JSON-ready, so a resumed campaign continues with the same guard.
+:func:`named_causes` says, from the grasps themselves, where the linear prediction of a
+learning run does not hold: the reflex tripped, the command held at a bound, a start
+that changes from grasp to grasp, an error that rises again after its minimum.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -16,7 +20,7 @@ import numpy.typing as npt
 
 from graspilc.errors import DataError
 
-__all__ = ["DivergenceGuard"]
+__all__ = ["DivergenceGuard", "named_causes"]
 
 Array = npt.NDArray[np.float64]
 
@@ -121,3 +125,69 @@ class DivergenceGuard:
         ff = state.get("best_feedforward")
         g.best_feedforward = None if ff is None else np.asarray(ff, dtype=float)
         return g
+
+
+START_SPREAD_N = 0.1
+"""A standard deviation of the first force sample over the grasps above this (N) is named:
+the start does not repeat, and learning cannot remove what does not repeat."""
+
+
+def named_causes(
+    force_n: Sequence[npt.ArrayLike],
+    servo_deg: Sequence[npt.ArrayLike],
+    error_norms: Sequence[float],
+    faults: Sequence[str],
+    command_max_deg: float,
+) -> list[str]:
+    """Where a run's grasps leave the linear prediction, each cause in words with counts.
+
+    Parameters
+    ----------
+    force_n, servo_deg : sequence of array_like
+        Force (N) and servo command relative to contact (degrees) of each good grasp.
+    error_norms : sequence of float
+        Mean error norm per iteration over the runs (N), iteration 0 first.
+    faults : sequence of str
+        The fault note of each failed grasp ("faults: FORCE_LIMIT", ...).
+    command_max_deg : float
+        End of the servo's range relative to contact (degrees; inf when unknown).
+    """
+    grasps = len(force_n) + len(faults)
+    out = []
+    reflex = sum("FORCE_LIMIT" in f for f in faults)
+    if reflex:
+        out.append(
+            f"the force reflex tripped on {reflex} of {grasps} grasps, and nothing is learned "
+            "from them: lower --reference-n, or identify again (the plant's gain may be higher "
+            "than the model's)"
+        )
+    # after the first samples (the approach's own start), a command at a bound is a limit
+    held = sum(bool(np.any(np.asarray(u)[3:] <= 0.0)) for u in servo_deg)
+    if held:
+        out.append(
+            f"the command was held at the contact position on {held} of {grasps} grasps (a "
+            "cable finger cannot push): there the force does not follow the linear model"
+        )
+    top = sum(bool(np.any(np.asarray(u) >= command_max_deg - 1e-9)) for u in servo_deg)
+    if top:
+        out.append(
+            f"the command reached the end of the servo's range on {top} of {grasps} grasps: "
+            "the finger cannot give the force asked for"
+        )
+    starts = [float(np.asarray(y)[0]) for y in force_n if np.size(y)]
+    if len(starts) > 2 and float(np.std(starts)) > START_SPREAD_N:
+        out.append(
+            f"the force at the start of force control varies from grasp to grasp "
+            f"({min(starts):.2g}-{max(starts):.2g} N, std {np.std(starts):.2g} N over "
+            f"{len(starts)} grasps: contact detection trips on a noisy sample, and the loop "
+            "starts from another state); learning cannot remove what does not repeat"
+        )
+    e = [float(v) for v in error_norms]
+    if len(e) > 2:
+        k = int(np.argmin(e))
+        if k < len(e) - 1 and e[-1] > 1.2 * e[k]:
+            out.append(
+                f"the error rises again after its minimum ({e[k]:.3g} N at iteration {k}, "
+                f"{e[-1]:.3g} N at iteration {len(e) - 1})"
+            )
+    return out

@@ -168,7 +168,7 @@ def freq_response(
     """G(e^{jωT}) at angular frequencies ω (rad/s); works for improper G too."""
     num, den, dt = parts(G)
     z = np.exp(1j * np.asarray(omega_rad_s, dtype=float) * dt)
-    return np.polyval(num, z) / np.polyval(den, z)
+    return np.asarray(np.polyval(num, z) / np.polyval(den, z), dtype=complex)
 
 
 def nyquist_grid(dt: float, n: int = 2000) -> Array:

@@ -68,6 +68,8 @@ class StudyResult:
     guard_tripped: npt.NDArray[np.bool_]
     learning: dict[str, Any] | None = None
     """The learning design the law came from (:mod:`graspilc.tuning`), if any."""
+    causes: tuple[str, ...] = ()
+    """What in the plant the linear prediction leaves out, named (see :func:`study`)."""
 
     def warnings(self) -> list[str]:
         """What the user must hear: the measured error above the prediction or above
@@ -88,11 +90,19 @@ class StudyResult:
         above = np.flatnonzero(mean > 1.25 * self.predicted_error_norms + slack)
         if above.size:
             j = int(above[0])
+            why = "; ".join(self.causes) or (
+                "servo steps, limits, the force reflex, or a plant error beyond the stated one"
+            )
             out.append(
                 f"the measured error rises above the prediction from iteration {j} "
                 f"({mean[j]:.3g} N vs {self.predicted_error_norms[j]:.3g} N predicted): the "
-                "hand differs from the model more than the design assumed (servo steps, "
-                "limits, the force reflex, or a plant error beyond the stated one)"
+                f"hand differs from the model more than the design assumed: {why}"
+            )
+        faults = int(self.faulted.sum())
+        if faults:
+            out.append(
+                f"the force reflex or another fault spoiled {faults} of {self.faulted.size} "
+                "trials, which are not learned from"
             )
         return out
 
@@ -305,4 +315,33 @@ def study(
         noise_std_n=noise_std_n,
         servo_resolution_deg=servo_resolution_deg,
     )
-    return replace(result, learning=learning)
+    return replace(result, learning=learning, causes=tuple(plant_causes(d, servo_resolution_deg)))
+
+
+RINGING_POLE = 0.9
+"""A pole of C with a negative real part beyond this radius rings at the Nyquist frequency."""
+STEP_FORCE_N = 0.5
+"""Force of one servo step (N) above which the quantization is named."""
+
+
+def plant_causes(d: Any, servo_resolution_deg: float) -> list[str]:
+    """What in the plant the linear prediction leaves out: a servo step worth more than
+    :data:`STEP_FORCE_N` of force, and a controller that rings (it cancels a plant zero
+    near -1)."""
+    out = []
+    step_n = abs(lti.dc_gain(d.P)) * servo_resolution_deg
+    if step_n > STEP_FORCE_N:
+        out.append(
+            f"one servo step ({servo_resolution_deg:g} degrees) is {step_n:.2g} N of force on "
+            f"this plant (DC gain {lti.dc_gain(d.P):.3g} N/degree): the loop limit-cycles "
+            "between steps, and learning cannot place the force between them"
+        )
+    poles = lti.roots(lti.parts(d.C)[1])
+    ring = poles[(poles.real < 0) & (np.abs(poles) > RINGING_POLE)]
+    if ring.size:
+        out.append(
+            f"C has a pole at z = {np.round(ring[0], 3)} (it cancels the plant's zero there), "
+            "so its command rings at the Nyquist frequency, where the hand is not linear (no "
+            "force below contact, servo steps): the linear prediction does not hold there"
+        )
+    return out

@@ -20,10 +20,12 @@ is ``1/T`` or its zero-phase inverse (:func:`graspilc.ilc.zero_phase_inverse`: t
 of T near -1, the zero-order hold's, are not inverted, so the feedforward does not ring
 at the Nyquist frequency).
 
-The choice, among the candidates whose margin is positive and whose converged error is
-below the initial error, is the smoothest feedforward among those whose worst-case
-converged error is within :data:`EFFORT_PRICE` (30 %) of the smallest: the default
-trade-off of error against effort; an ``effort_price`` of 1 chooses on the error alone. A
+The choice is made among the candidates whose margin is positive and whose converged
+error is below the initial error. With effort in the criterion (the default), those with
+the zero-phase inverse come first when there are any (what they leave out never reaches
+the force: it is servo work alone), and among them the smoothest feedforward whose
+worst-case converged error is within :data:`EFFORT_PRICE` (10 %) of their smallest; an
+``effort_price`` of 1 chooses the smallest predicted error among all candidates. A
 candidate that fails either test is never chosen silently: with no acceptable candidate
 the result says so (``acceptable`` False, with the reason), and a setting the user forces
 is reported with the same numbers and a warning.
@@ -80,10 +82,9 @@ DESIGN_ITERATIONS = 6
 so a campaign that learns on later keeps the law it was designed with."""
 COVARIANCE_DRAWS = 12
 """Plants drawn from the parameter covariance for the robustness check."""
-EFFORT_PRICE = 1.3
+EFFORT_PRICE = 1.1
 """Default trade-off: the smoothest feedforward whose predicted converged error is at most
-this multiple of the smallest one (the prediction of the error is pessimistic: on the
-MuJoCo spool this choice measured within 1 % of the error-alone choice)."""
+this multiple of the smallest one (among the zero-phase inverse's candidates)."""
 INVERSES: tuple[str, ...] = ("exact", "zero-phase")
 """Learning filters: ``1/T``, or its zero-phase inverse (the zeros near -1 not inverted)."""
 
@@ -320,7 +321,9 @@ class LearningDesign:
             "forced": self.forced,
             "converged_from": self.converged_from,
             "effort_price": self.effort_price,
-            "error_alone": None if self.error_alone is None else self.error_alone.as_dict(),
+            "error_alone": None
+            if self.error_alone is None
+            else self.error_alone.as_dict() | {"describe": self.error_alone.describe()},
             "acceptable": self.acceptable,
             "warning": self.warning(),
             "candidates": [c.as_dict() for c in self.candidates],
@@ -455,8 +458,8 @@ def design_learning(
         The learning filter, or "auto" to choose it with D and the schedule.
     effort_price : float
         The trade-off (>= 1): the smoothest feedforward among the acceptable candidates
-        whose predicted converged error is within this multiple of the smallest; 1 chooses
-        on the error alone.
+        (the zero-phase inverse's first) whose predicted converged error is within this
+        multiple of the smallest; 1 chooses on the error alone.
     """
     if not (math.isfinite(effort_price) and effort_price >= 1.0):
         raise DesignError(f"expected an effort price >= 1, found {effort_price}")
@@ -507,7 +510,11 @@ def design_learning(
     alone = None
     if good:
         best = min(good, key=lambda c: c.converged_n)
-        near = [c for c in good if c.converged_n <= effort_price * best.converged_n]
+        # what the force cannot see is pure servo work: prefer the zero-phase inverse
+        smooth = [c for c in good if c.inverse == "zero-phase"] if effort_price > 1.0 else []
+        family = smooth or good
+        least = min(c.converged_n for c in family)
+        near = [c for c in family if c.converged_n <= effort_price * least]
         choice = min(near, key=lambda c: (c.feedforward_roughness_n, c.converged_n))
         alone = None if choice is best else best
     else:  # the most robust, never silently: warning() says why it fails

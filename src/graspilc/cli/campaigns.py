@@ -12,8 +12,8 @@ from typing import Any
 import typer
 from rich.markup import escape
 
-from graspilc.cli.design import print_learning
-from graspilc.cli.options import names
+from graspilc.cli.design import EFFORT_HELP, INVERSE_HELP, print_learning
+from graspilc.cli.options import floats, names
 from graspilc.cli.output import console, err_console, fail, print_json, run_or_fail
 from graspilc.cli.pool import (
     SCHEDULER_HELP,
@@ -62,6 +62,21 @@ def run(
         None, help="Stop a run when the error norm improves by less than this fraction."
     ),
     seed: int | None = typer.Option(None, help="Seed of every random draw (0)."),
+    inverse: str | None = typer.Option(None, help=INVERSE_HELP),
+    effort_price: float | None = typer.Option(None, help=EFFORT_HELP + " (1.1)"),
+    no_constraints: bool = typer.Option(
+        False, "--no-constraints", help="Learn without projecting onto the hand's limits."
+    ),
+    plant_num: str | None = typer.Option(
+        None, help="lti backend: your plant's numerator, descending powers of z."
+    ),
+    plant_den: str | None = typer.Option(
+        None, help="lti backend: your plant's denominator, descending powers of z."
+    ),
+    dt: float | None = typer.Option(None, help="lti backend: your plant's sample period (s)."),
+    plant_delay: int | None = typer.Option(
+        None, help="lti backend: samples of input delay added to your plant (0)."
+    ),
     port: str | None = typer.Option(
         None, help="Serial port of the real hand or emulator (--backend serial; or --resume)."
     ),
@@ -98,9 +113,17 @@ def run(
         "converge_tol": converge_tol,
         "seed": seed,
         "port": port,
+        "inverse": inverse,
+        "effort_price": effort_price,
+        "plant_num": None if plant_num is None else floats(plant_num, "--plant-num"),
+        "plant_den": None if plant_den is None else floats(plant_den, "--plant-den"),
+        "plant_dt": dt,
+        "plant_delay": plant_delay,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     check_pool_options(workers, scheduler)
+    if no_constraints:
+        overrides["constrained"] = False
     if no_filter:
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")

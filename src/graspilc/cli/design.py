@@ -36,7 +36,7 @@ EFFORT_HELP = (
 PTYPE_GAIN = 0.5
 """The P-type gain k of every command (campaigns and simulate): at 1.0 it ends above
 iteration 0 on lightly damped plants."""
-EFFORT_PRICE = 1.3
+EFFORT_PRICE = 1.1
 """The default trade-off (:data:`graspilc.tuning.EFFORT_PRICE`)."""
 INVERSES = ("exact", "zero-phase")
 
@@ -449,8 +449,9 @@ def print_learning(learning: dict[str, Any]) -> None:
         f"{c['predicted_converged_n']:.3g} N (iterations {learning['converged_from']}-, "
         f"from {c['predicted_initial_n']:.3g} N), bias {c['predicted_bias_n']:.3g} N, noise "
         f"amplification {c['noise_amplification']:.3g} × σ√N, robustness margin {c['margin']:.3g}; "
-        f"feedforward roughness {c['predicted_feedforward_roughness_n']:.3g} N, servo command "
-        f"roughness {c['predicted_command_roughness_ratio']:.2f} × iteration 0's",
+        f"feedforward roughness {c.get('predicted_feedforward_roughness_n', math.nan):.3g} N, "
+        f"servo command roughness {c.get('predicted_command_roughness_ratio', math.nan):.2f} × "
+        "iteration 0's",
         highlight=False,
     )
     alone = learning.get("error_alone")
