@@ -182,7 +182,13 @@ def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
     assert means[-1] < means[0]
     # no 2 Hz D on this fast loop (25 Hz Nyquist): at most one that trims what T cannot follow
     assert out["learning"]["choice"]["cutoff_hz"] in (None, 8.0, 6.0)
-    assert out["warnings"] == []
+    # the command held at contact (a cable finger cannot push) puts the last iterations up
+    # to 2x above the linear prediction, which simulate says
+    predicted = [it["predicted_error_norm"] for it in out["iterations"]]
+    assert all(m <= 2.0 * p for m, p in zip(means, predicted, strict=True))
+    assert all(
+        w.startswith("the measured error rises above the prediction") for w in out["warnings"]
+    )
 
 
 @pytest.mark.parametrize(

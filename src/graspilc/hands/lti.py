@@ -575,7 +575,8 @@ class LtiHandBatch:
         for k in range(n):
             forces[:, k] = force
             faults |= fault
-            u = ctrl.step(r[:, k] + uf[:, k] - force)
+            # as loop.run_trial: between contact and the range's end, C not winding up
+            u = ctrl.step(r[:, k] + uf[:, k] - force, 0.0, lim.max_deg - contact)
             servo[:, k] = u
             force, fault = self._step(contact + u, everyone)
         faults |= fault
