@@ -68,11 +68,19 @@ def test_design_chooses_no_fixed_2hz_d_on_the_new_users_plant():
         iterations=10,
     )
     assert ld.acceptable and ld.warning() is None
-    by = {(c.cutoff_hz, c.decay_from): c for c in ld.candidates}
-    fixed = by[(2.0, None)]  # the old default: a predicted converged error of about 10 N
+    by = {(c.inverse, c.cutoff_hz, c.decay_from): c for c in ld.candidates}
+    fixed = by[("exact", 2.0, None)]  # the old default: a predicted converged error of 10 N
     assert fixed.converged_n > 8.0
     assert ld.choice.converged_n < 1.0 and ld.choice.margin > 0.5
-    assert ld.choice.converged_n == min(c.converged_n for c in ld.candidates if c.acceptable)
+    # the default trade-off: the zero-phase inverse, the smoothest within 10 % of its best
+    smooth = [c for c in ld.candidates if c.acceptable and c.inverse == "zero-phase"]
+    least = min(c.converged_n for c in smooth)
+    near = [c for c in smooth if c.converged_n <= 1.1 * least]
+    assert ld.choice.inverse == "zero-phase" and ld.choice.converged_n <= 1.1 * least
+    assert ld.choice.feedforward_roughness_n == min(c.feedforward_roughness_n for c in near)
+    best = min(c.converged_n for c in ld.candidates if c.acceptable)
+    alone = ld.error_alone if ld.error_alone is not None else ld.choice
+    assert alone.converged_n == best
 
 
 def test_design_says_when_nothing_is_acceptable_and_when_a_forced_setting_fails():
@@ -98,6 +106,7 @@ def test_design_says_when_nothing_is_acceptable_and_when_a_forced_setting_fails(
         iterations=6,
         cutoff_hz=0.3,
         decay_from=None,
+        inverse="exact",
     )
     assert forced.forced and forced.candidates == []
     assert forced.choice.cutoff_hz == 0.3
@@ -171,8 +180,15 @@ def test_simulate_defaults_reach_the_noise_floor_on_the_new_users_plant():
     assert max(means[3:]) <= 2.0
     assert np.mean(means[3:]) <= 1.5 * floor
     assert means[-1] < means[0]
-    assert out["learning"]["choice"]["cutoff_hz"] is None  # no 2 Hz D on this fast loop
-    assert out["warnings"] == []
+    # no 2 Hz D on this fast loop (25 Hz Nyquist): at most one that trims what T cannot follow
+    assert out["learning"]["choice"]["cutoff_hz"] in (None, 8.0, 6.0)
+    # the command held at contact (a cable finger cannot push) puts the last iterations up
+    # to 2x above the linear prediction, which simulate says
+    predicted = [it["predicted_error_norm"] for it in out["iterations"]]
+    assert all(m <= 2.0 * p for m, p in zip(means, predicted, strict=True))
+    assert all(
+        w.startswith("the measured error rises above the prediction") for w in out["warnings"]
+    )
 
 
 @pytest.mark.parametrize(
@@ -203,9 +219,26 @@ def test_design_reports_the_learning_filter_choice():
         "--poles=-5,-8",
     )
     lrn = out["learning"]
-    assert lrn["choice"]["cutoff_hz"] is None and lrn["acceptable"]
-    assert len(lrn["candidates"]) == 3 * (1 + len(tuning.CUTOFFS_HZ))
-    forced = _cli_json("design", "--cutoff-hz", "2", "--constant-gain")
+    assert lrn["choice"]["cutoff_hz"] in (None, 8.0, 6.0) and lrn["acceptable"]
+    assert len(lrn["candidates"]) == len(tuning.INVERSES) * 3 * (1 + len(tuning.CUTOFFS_HZ))
+    forced = _cli_json("design", "--cutoff-hz", "2", "--constant-gain", "--inverse", "exact")
     assert forced["learning"]["forced"] and forced["learning"]["choice"]["cutoff_hz"] == 2.0
     # on the paper's plant a fixed 2 Hz D leaves a bias of about 3-4 N on an ideal hand
     assert forced["learning"]["choice"]["predicted_bias_n"] > 3.0
+
+
+def test_simulate_names_what_the_linear_prediction_leaves_out():
+    """A plant four times the paper's gain: one 0.1-degree servo step is 1.5 N; a plant
+    zero at -0.96: C rings there. Both are named; the paper's plant names nothing."""
+    from graspilc.studies import plant_causes
+
+    dt = 0.0568
+
+    def causes(num):
+        return plant_causes(_design(num, (1.0, -0.9748, 0.3442), dt, (-3.0, -3.0)), 0.1)
+
+    assert causes((0.7902, 0.6208)) == []
+    (step,) = causes((3.16, 2.48))
+    assert "one servo step (0.1 degrees) is 1.5 N" in step
+    (ring,) = causes((0.5, 0.48))
+    assert "C has a pole at z = (-0.96" in ring
