@@ -58,8 +58,8 @@ def test_each_parameter_writes_the_model_field_it_names():
     assert m.geom_friction[spool, 0] == 0.6  # else MuJoCo's max(pad, object) would be 0.8
     shells = np.setdiff1d(np.flatnonzero(m.geom_contype == 1), pads)
     assert_allclose(m.geom_friction[shells, 0], 0.8)
-    assert_allclose(m.actuator_dynprm[:, 0], 0.09)
-    assert_allclose(m.tendon_stiffness, 0.5 * m0.tendon_stiffness)
+    assert_allclose(m.actuator_dynprm[h._ideal, 0], 0.09)
+    assert_allclose(m.tendon_stiffness[h._cables], 0.5 * m0.tendon_stiffness[h._cables])
     assert m.geom_size[spool, 0] == pytest.approx(1.1 * 0.028575)
     assert m.geom_rbound[spool] == pytest.approx(np.hypot(1.1 * 0.028575, 0.03175))
     assert m.geom_solref[spool, 0] == pytest.approx(0.004 / 0.5)

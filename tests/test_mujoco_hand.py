@@ -74,7 +74,8 @@ def test_cable_never_pushes() -> None:
     # After opening, wherever the band is shorter than its rest length (slack, knuckles
     # still flexed) a two-sided spring would push; the band's force is exactly zero.
     m, d = hand.model, hand.data
-    slack = d.ten_length < m.tendon_lengthspring[:, 1]
+    cables = hand._cables
+    slack = d.ten_length[cables] < m.tendon_lengthspring[cables, 1]
     assert slack[1:].all()
     np.testing.assert_array_equal(t[-1][slack], 0.0)
 
@@ -152,7 +153,7 @@ def test_finger_pads_press_harder_as_the_servo_closes_on_the_spool() -> None:
     f = np.array(forces)
     assert np.all(np.diff(f, axis=0) > -0.05), f  # never drops as the servo closes
     assert np.all(f[-1] > 3.0), f[-1]
-    assert np.all(np.abs(hand.data.actuator_force[1:]) <= 0.176 + 1e-9)
+    assert np.all(np.abs(hand.data.actuator_force[hand._ideal[1:]]) <= 0.176 + 1e-9)
 
 
 @pytest.mark.parametrize("name", sorted(OBJECTS))

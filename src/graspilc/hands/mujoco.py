@@ -34,6 +34,7 @@ except (ImportError, AttributeError, RuntimeError, OSError) as _exc:
 from graspilc.hands.base import FINGERS, SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLimits
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, read_force
 from graspilc.hands.parameters import HandParameters, apply_parameters
+from graspilc.hands.servo import BOARD, HAND_SERVOS, SERVO_FRAME_S, ServoSpec, drive_fraction
 from graspilc.objects import OBJECTS, ObjectSpec, object_spec
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
     "PULSE_US_PER_DEG",
     "DITHER_DEG",
     "SERVO_FRAME_S",
+    "SERVO_MODELS",
     "UNSTABLE_WARNINGS",
     "FSR_NOISE_STD_N",
     "ObjectSpec",
@@ -61,23 +63,26 @@ MODEL_FILE = "ifrh.xml"
 DEFAULT_SUBSTEPS = 28
 """Physics steps per control period: 0.0568 s / 28 = 2.03 ms (see ``assets/README.md``)."""
 
-DEADBAND_DEG: tuple[float, ...] = (0.45, 0.9, 0.9, 0.9, 0.9)
-"""Servo dead band per finger (degrees): 5 us (MG995) and 10 us (SG90) of pulse width
-over about 2000 us for 180 degrees. The servo ignores command changes smaller than this."""
+SERVO_MODELS = ("analog", "ideal")
+"""Servo models: ``analog`` (default), the hobby servo of :mod:`graspilc.hands.servo`
+(the pulse compared with the potentiometer each frame, a dead band on that error, a
+pulse-stretched motor drive, backlash and pot noise); ``ideal``, the model of earlier
+versions kept for comparison (a dead band on the command, a 60 ms set-point lag, a stiff
+position loop, no backlash, no noise)."""
 
-PULSE_US_PER_DEG = (2400 - 544) / 180.0
-"""Pulse width per degree of the firmware's servo calibration (``firmware/pins.h``)."""
+PULSE_US_PER_DEG: float = float(BOARD.us_per_deg[0])
+"""Pulse width per degree of the board's servo calibration (``firmware/pins.h``, us)."""
 
-DITHER_DEG: tuple[float, ...] = tuple(us / PULSE_US_PER_DEG for us in (3.5, 7.0, 7.0, 7.0, 7.0))
-"""The firmware's pulse dither per finger (``DITHER_COUNTS`` in ``firmware/pins.h``, in
-0.5 us Timer1 counts: 10 for the thumb, 20 for the 9 g fingers): at least each servo's
-dead band, so every frame moves the servo whatever the command does (at half the dead
-band a command step between 0.1 and 1 dead band can leave the set point stuck)."""
+DEADBAND_DEG: tuple[float, ...] = tuple(
+    float(s.deadband_us / u) for s, u in zip(HAND_SERVOS, BOARD.us_per_deg, strict=True)
+)
+"""Servo dead band per finger (degrees): the datasheets' 5 us (MG995) and 10 us (SG90) of
+pulse width through the board's calibration (``firmware/pins.h``)."""
 
-SERVO_FRAME_S = 0.020
-"""Servo pulse frame (s): a hobby servo reads one pulse width every 20 ms (50 Hz), so a
-command change takes effect at the next frame, and its dead band compares pulse widths
-frame by frame."""
+DITHER_DEG: tuple[float, ...] = tuple(float(d) for d in BOARD.dither_deg)
+"""The board's pulse dither per finger (degrees): ``DITHER_COUNTS`` of ``firmware/pins.h``
+(Timer1 counts of 0.5 us), read from the shipped pin map, so the model dithers with
+exactly what the firmware emits."""
 
 UNSTABLE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
@@ -132,6 +137,12 @@ class MujocoHand(Hand):
         16.8 ms in a 56.8 ms period, the dither's sign restarting with +), so a command
         always takes effect at the same point of the period; False for free-running
         20 ms frames, whose phase against the sample clock differs from grasp to grasp.
+    servo : {"analog", "ideal"}
+        The servo model (:data:`SERVO_MODELS`); ``analog`` by default.
+    servos : sequence of ServoSpec
+        Each finger's servo (default :data:`~graspilc.hands.servo.HAND_SERVOS`: the
+        MG995-class thumb, SG90 fingers); their datasheet figures are written into the
+        model (motor torque, no-load speed, rotor inertia, gear backlash).
     """
 
     def __init__(
@@ -145,6 +156,8 @@ class MujocoHand(Hand):
         parameters: HandParameters | None = None,
         dither_deg: float | Sequence[float] = DITHER_DEG,
         frame_sync: bool = True,
+        servo: str = "ideal",
+        servos: Sequence[ServoSpec] = HAND_SERVOS,
     ) -> None:
         if substeps < 1:
             raise ConfigError(f"expected substeps >= 1 per control period, found {substeps}")
@@ -155,6 +168,14 @@ class MujocoHand(Hand):
             raise ConfigError(
                 f"expected a pulse dither of 0 to 2 degrees per finger, found {dither_deg}"
             )
+        if servo not in SERVO_MODELS:
+            raise ConfigError(f"expected a servo model among {SERVO_MODELS}, found {servo!r}")
+        if len(servos) != len(FINGERS):
+            raise ConfigError(
+                f"expected one servo per finger ({len(FINGERS)}), found {len(servos)}"
+            )
+        self.servo = servo
+        self.servos = tuple(servos)
         self.object = object_spec(object_name)
         self.limits = limits if limits is not None else SafetyLimits()
         self.period_s = SAMPLE_PERIOD_S
@@ -179,10 +200,19 @@ class MujocoHand(Hand):
         self._servo_qpos = np.array([m.joint(f"{f}_servo").qposadr[0] for f in FINGERS])
         self._servo_dof = np.array([m.joint(f"{f}_servo").dofadr[0] for f in FINGERS])
         self._cables = np.array([m.tendon(f"{f}_cable").id for f in FINGERS])
-        self._deadband = np.array(DEADBAND_DEG)
+        self._motor_dof = np.array([m.joint(f"{f}_motor").dofadr[0] for f in FINGERS])
+        self._motors = np.array([m.actuator(f"{f}_motor").id for f in FINGERS])
+        self._ideal = np.array([m.actuator(f).id for f in FINGERS])
+        self._write_servos()
+        deadband = np.array([s.deadband_us for s in self.servos]) / BOARD.us_per_deg
+        self._deadband = deadband
         self.parameters = parameters or HandParameters()
         if parameters is not None:
-            self._deadband = apply_parameters(m, self.object.name, parameters, DEADBAND_DEG)
+            self._deadband = apply_parameters(m, self.object.name, parameters, deadband)
+        self._full_drive = np.array([s.full_drive_deg for s in self.servos])
+        self._pot_noise = np.array([s.pot_noise_deg for s in self.servos])
+        self._on_steps = np.zeros(len(FINGERS))  # drive time left in this frame (steps)
+        self._drive = np.zeros(len(FINGERS))  # its sign
         self.dither_deg = dither.copy()
         self.frame_sync = bool(frame_sync)
         self._substep = 0  # physics steps since reset: the servo frame clock
@@ -209,7 +239,9 @@ class MujocoHand(Hand):
         d.qpos[:] = m.qpos_spring  # knuckles at their rest angles, pads uncompressed
         self._command[:] = self.limits.open_deg
         self._target[:] = self.limits.open_deg
-        d.ctrl[:] = np.radians(self._target)
+        self._on_steps[:] = 0.0
+        d.ctrl[:] = 0.0
+        d.ctrl[self._ideal] = np.radians(self._target)
         mujoco.mj_step(m, d, nstep=10 * self.substeps)  # settle under gravity
         d.time = 0.0
         self._sequence = 0
@@ -244,38 +276,117 @@ class MujocoHand(Hand):
         self._sequence += 1
         return self._read(Fault.FORCE_LIMIT if held.any() else Fault.NONE)
 
-    def _run_frames(self, command: Array) -> None:
-        """One control period of physics; the servos read the pulse at each 20 ms frame.
+    def _write_servos(self) -> None:
+        """Write the servos' figures into the model and switch on the chosen servo model."""
+        m = self.model
+        gears = [m.tendon(f"{f}_gear").id for f in FINGERS]
+        for i, spec in enumerate(self.servos):
+            b = spec.back_emf_damping_nms
+            if self.servo == "ideal":  # the horn alone, as earlier versions had it
+                m.dof_armature[self._servo_dof[i]] = spec.rotor_inertia_kgm2
+                m.dof_damping[self._servo_dof[i]] = b
+                m.tendon_stiffness[gears[i]] = 0.0
+                m.actuator_gear[self._motors[i], 0] = 0.0
+                continue
+            # The rotor's inertia reflected through the gears is the motor's; the horn and
+            # output gear (assets/ifrh.xml) take 30 % of the back-EMF damping, so that the
+            # horn, stiff against the band and the contact, is damped where MuJoCo
+            # integrates damping implicitly, and the no-load speed stays the datasheet's.
+            m.dof_armature[self._motor_dof[i]] = spec.rotor_inertia_kgm2
+            m.dof_damping[self._motor_dof[i]] = 0.7 * b
+            m.dof_damping[self._servo_dof[i]] = 0.3 * b
+            m.dof_frictionloss[self._motor_dof[i]] = spec.gear_friction_nm
+            # the teeth in mesh: full stall torque over 2 degrees of gear deflection, slack
+            # within the backlash
+            m.tendon_stiffness[gears[i]] = spec.stall_torque_nm / np.radians(2.0)
+            half = 0.5 * np.radians(spec.backlash_deg)
+            m.tendon_lengthspring[gears[i]] = (-half, half)
+            m.actuator_gear[self._motors[i], 0] = spec.stall_torque_nm
+        if self.servo == "analog":  # the idealised position loops exert nothing
+            m.actuator_gainprm[self._ideal, 0] = 0.0
+            m.actuator_biasprm[self._ideal, 1] = 0.0
 
-        At a frame start the pulse width is the command plus the frame's dither; a servo
-        whose pulse differs from its set point by its dead band or more takes it as its
-        new set point, otherwise it ignores it (the dead band).
-        """
+    def _run_frames(self, command: Array) -> None:
+        """One control period of physics with the board's pulses: the command plus the
+        dither, +, -, + on the frames of the period (``firmware/graspilc_hand.ino``)."""
         h = self.model.opt.timestep
         if self.frame_sync:
             self._substep = self._frame = 0
-        done = 0
-        while done < self.substeps:
-            next_frame = int(np.ceil(self._frame * SERVO_FRAME_S / h - 1e-9))
-            if next_frame <= self._substep:
-                sign = 1.0 if self._frame % 2 == 0 else -1.0
-                pulse = command + sign * self.dither_deg
+        frames: dict[int, Array] = {}
+        while (at := int(np.ceil(self._frame * SERVO_FRAME_S / h - 1e-9)) - self._substep) < (
+            self.substeps
+        ):
+            sign = 1.0 if self._frame % 2 == 0 else -1.0
+            frames[max(at, 0)] = command + sign * self.dither_deg
+            self._frame += 1
+        self._advance(frames)
+        self._substep += self.substeps
+
+    def step_pulses(self, frames: Sequence[tuple[float, npt.ArrayLike]]) -> Reading:
+        """One period driven by given servo pulses instead of the board's dithered ones.
+
+        What :class:`~graspilc.hands.simavr.FirmwareEmulator` uses: the pulses the
+        firmware emitted, as measured on the emulated chip.
+
+        Parameters
+        ----------
+        frames : sequence of (float, array_like)
+            Each frame's start after the period's start (s, within the period) and its
+            five pulse widths as positions (degrees).
+
+        Returns
+        -------
+        Reading
+            As :meth:`step`, with the first frame's pulses as the commands.
+        """
+        h = self.model.opt.timestep
+        schedule: dict[int, Array] = {}
+        for offset_s, pulse in frames:
+            p = np.asarray(pulse, dtype=float)
+            if p.shape != (self.n_fingers,) or not 0.0 <= offset_s < self.period_s + h:
+                raise HandError(
+                    f"expected frames of (offset 0..{self.period_s} s, {self.n_fingers} "
+                    f"pulses in degrees), found ({offset_s}, shape {p.shape})"
+                )
+            schedule[min(int(round(offset_s / h)), self.substeps - 1)] = p
+        if schedule:
+            self._command = schedule[min(schedule)].copy()
+        self._advance(schedule)
+        self._sequence += 1
+        return self._read(Fault.NONE)
+
+    def _advance(self, frames: dict[int, Array]) -> None:
+        """Step the physics one period; the servos read a pulse at each frame's step.
+
+        Analog servo: the pulse is compared with the potentiometer (shaft angle plus its
+        noise); an error beyond the dead band drives the motor at full voltage for
+        ``|error| / full_drive_deg`` of a 20 ms frame (all of it from there on). Ideal
+        servo: a pulse a dead band or more away from the set point becomes the new set
+        point of the lagged position loop.
+        """
+        m, d = self.model, self.data
+        frame_steps = SERVO_FRAME_S / m.opt.timestep
+        for k in range(self.substeps):
+            pulse = frames.get(k)
+            if pulse is not None and self.servo == "analog":
+                pot = np.degrees(d.qpos[self._servo_qpos])
+                pot = pot + self._pot_noise * self.rng.standard_normal(self.n_fingers)
+                drive = drive_fraction(pulse - pot, self._deadband, self._full_drive)
+                self._drive = np.sign(drive)
+                self._on_steps = np.abs(drive) * frame_steps
+            elif pulse is not None:
                 moved = np.abs(pulse - self._target) >= self._deadband
                 self._target = np.where(moved, pulse, self._target)
-                self.data.ctrl[:] = np.radians(self._target)
-                self._frame += 1
-                continue
-            n = min(self.substeps - done, next_frame - self._substep)
-            mujoco.mj_step(self.model, self.data, nstep=n)
-            done += n
-            self._substep += n
+                d.ctrl[self._ideal] = np.radians(self._target)
+            if self.servo == "analog":
+                d.ctrl[self._motors] = self._drive * np.clip(self._on_steps, 0.0, 1.0)
+                self._on_steps -= 1.0
+            mujoco.mj_step(m, d)
 
     def release(self) -> None:
         """Command every servo open and run one period so the fingers leave the object."""
         self._command[:] = self.limits.open_deg
-        self._target[:] = self.limits.open_deg
-        self.data.ctrl[:] = np.radians(self._target)
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        self._run_frames(self._command)
 
     # --- physical quantities (for tests, calibration and views) ----------------------
 
@@ -306,14 +417,13 @@ class MujocoHand(Hand):
         return depth
 
     def cable_tension_n(self) -> Array:
-        """Tension in each PLA band now (N), from the tendon's force on its servo.
+        """Tension in each PLA band now (N): its stiffness times its stretch.
 
-        Positive is pulling. The band's passive force on the servo shaft divided by the
-        pulley radius; the one-sided spring makes it zero when slack.
+        The one-sided spring makes it zero when slack.
         """
         m, d = self.model, self.data
-        radius = np.array([m.wrap_prm[m.tendon_adr[t]] for t in self._cables])
-        return -d.qfrc_spring[self._servo_dof] / radius
+        stretch = d.ten_length[self._cables] - m.tendon_lengthspring[self._cables, 1]
+        return m.tendon_stiffness[self._cables] * np.maximum(stretch, 0.0)
 
     def servo_angle_deg(self) -> Array:
         """Actual servo shaft angles now (degrees), as opposed to the commands."""

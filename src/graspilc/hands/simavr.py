@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import contextlib
 import math
-import re
 import shutil
 import subprocess
 import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from graspilc.closing import Closing
 from graspilc.errors import HandError
 from graspilc.hands.base import Hand
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
+from graspilc.hands.servo import ServoCalibration
 
 __all__ = [
     "FIRMWARE_DIR",
@@ -92,43 +92,6 @@ def build_harness() -> Path:
     """Build the simavr harness (``make -C firmware/simavr``) and return the executable."""
     _make(FIRMWARE_DIR / "simavr")
     return FIRMWARE_DIR / "simavr" / "build" / "graspilc-simavr"
-
-
-@dataclass(frozen=True)
-class ServoCalibration:
-    """Pulse widths at 0 and 180 degrees per finger (us), as in ``firmware/pins.h``, and
-    the pulse dither (``DITHER_COUNTS``, us): frames of a period carry +, -, + it."""
-
-    min_us: npt.NDArray[np.float64]
-    max_us: npt.NDArray[np.float64]
-    dither_us: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(5))
-
-    @classmethod
-    def from_pins_h(cls, path: Path | None = None) -> ServoCalibration:
-        """Read ``SERVO_MIN_US``, ``SERVO_MAX_US`` and ``DITHER_COUNTS`` from the pin map."""
-        text = (path or FIRMWARE_DIR / "pins.h").read_text()
-        arrays = {}
-        for name in ("SERVO_MIN_US", "SERVO_MAX_US", "DITHER_COUNTS"):
-            m = re.search(rf"{name}\[[^\]]*\]\s*=\s*\{{([^}}]*)\}}", text)
-            if m is None:
-                raise HandError(f"expected {name} = {{...}} in {path or 'firmware/pins.h'}")
-            arrays[name] = np.array([float(v) for v in m[1].split(",")])
-        return cls(arrays["SERVO_MIN_US"], arrays["SERVO_MAX_US"], 0.5 * arrays["DITHER_COUNTS"])
-
-    def intended_us(self, cdeg: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """The pulse width the firmware means for a position in centidegrees (us).
-
-        ``cdeg_to_us`` of ``pins.h``: ``min + round(cdeg * span / 18000)``, half up.
-        """
-        c = np.asarray(cdeg, dtype=np.int64)
-        span = (self.max_us - self.min_us).astype(np.int64)
-        return self.min_us + (c * span + 9000) // 18000
-
-    def to_deg(self, width_us: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        """Servo position (degrees) a pulse of this width commands; 0 before any pulse."""
-        w = np.asarray(width_us, dtype=float)
-        deg = 180.0 * (w - self.min_us) / (self.max_us - self.min_us)
-        return np.where(w > 0, np.clip(deg, 0.0, 180.0), 0.0)
 
 
 def counts_to_millivolts(counts: npt.ArrayLike) -> list[int]:

@@ -52,16 +52,25 @@
       <geom type="box" size="0.00316 0.001 0.00316" rgba="0.2 0.2 0.2 1" mass="0.001"
             friction="1.0 0.005 0.0001"/>
     </default>
+    <!-- A hobby servo is two joints: its motor (rotor and gears reflected to the output
+         shaft: the armature; back-EMF: damping = stall torque / no-load speed) and its
+         output shaft with the horn and the potentiometer, coupled by the gear train
+         (the tendon *_gear: stiff, with the gear backlash as its slack). The datasheet
+         figures are in graspilc.hands.servo, which writes the motor's armature, damping
+         and torque, the gear's backlash and stiffness into the compiled model; the
+         values here are the nominal ones. Output shaft: the horn, the last gear and the
+         pot, a bearing's light damping. -->
     <default class="servo_sg90">
-      <!-- 9 g SG90-class servo, output shaft: rotor inertia reflected through the gears
-           (armature), back-EMF and gear losses (damping = stall torque / no-load speed:
-           0.176 N m / (60 deg / 0.1 s) = 0.0168 N m s/rad). -->
-      <joint type="hinge" axis="0 0 1" range="0 3.1416" damping="0.0168" armature="1.5e-4"/>
+      <joint type="hinge" axis="0 0 1" range="0 3.1416" damping="0.0005" armature="2e-5"/>
     </default>
     <default class="servo_mg995">
-      <!-- 55 g MG995-class servo: 1.0 N m stall, 0.17 s / 60 deg at 4.8 V:
-           damping 1.0 / 6.16 = 0.162 N m s/rad; larger motor and gear train. -->
-      <joint type="hinge" axis="0 0 1" range="0 3.1416" damping="0.162" armature="1e-3"/>
+      <joint type="hinge" axis="0 0 1" range="0 3.1416" damping="0.003" armature="1.5e-4"/>
+    </default>
+    <default class="motor_sg90">
+      <joint type="hinge" axis="0 0 1" damping="0.0168" armature="1.5e-4"/>
+    </default>
+    <default class="motor_mg995">
+      <joint type="hinge" axis="0 0 1" damping="0.162" armature="1e-3"/>
     </default>
     <default class="phalanx">
       <geom type="capsule" size="0.008"/>
@@ -91,21 +100,41 @@
       <joint name="thumb_servo" class="servo_mg995"/>
       <geom type="cylinder" size="0.012 0.004" contype="0" conaffinity="0" rgba="0.1 0.1 0.6 1"/>
     </body>
+    <body name="thumb_motor" pos="-0.025 0 -0.07">
+      <joint name="thumb_motor" class="motor_mg995"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-8 1e-8 1e-8"/>
+    </body>
     <body name="index_servo" pos="-0.027 0 -0.085">
       <joint name="index_servo" class="servo_sg90"/>
       <geom type="cylinder" size="0.010 0.003" contype="0" conaffinity="0" rgba="0.1 0.1 0.6 1"/>
+    </body>
+    <body name="index_motor" pos="-0.027 0 -0.085">
+      <joint name="index_motor" class="motor_sg90"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-8 1e-8 1e-8"/>
     </body>
     <body name="middle_servo" pos="-0.009 0 -0.085">
       <joint name="middle_servo" class="servo_sg90"/>
       <geom type="cylinder" size="0.010 0.003" contype="0" conaffinity="0" rgba="0.1 0.1 0.6 1"/>
     </body>
+    <body name="middle_motor" pos="-0.009 0 -0.085">
+      <joint name="middle_motor" class="motor_sg90"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-8 1e-8 1e-8"/>
+    </body>
     <body name="ring_servo" pos="0.009 0 -0.085">
       <joint name="ring_servo" class="servo_sg90"/>
       <geom type="cylinder" size="0.010 0.003" contype="0" conaffinity="0" rgba="0.1 0.1 0.6 1"/>
     </body>
+    <body name="ring_motor" pos="0.009 0 -0.085">
+      <joint name="ring_motor" class="motor_sg90"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-8 1e-8 1e-8"/>
+    </body>
     <body name="little_servo" pos="0.027 0 -0.085">
       <joint name="little_servo" class="servo_sg90"/>
       <geom type="cylinder" size="0.010 0.003" contype="0" conaffinity="0" rgba="0.1 0.1 0.6 1"/>
+    </body>
+    <body name="little_motor" pos="0.027 0 -0.085">
+      <joint name="little_motor" class="motor_sg90"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-8 1e-8 1e-8"/>
     </body>
 
     <!-- Thumb: proximal 34 mm, distal 30 mm, 9 mm radius; local z along world +y,
@@ -264,15 +293,44 @@
       <joint joint="little_2" coef="-0.0070"/>
       <joint joint="little_3" coef="-0.0027"/>
     </fixed>
+    <!-- Gear trains: motor angle minus output angle, slack within the backlash
+         (springlength = -+ half of it), stiff outside it (the teeth in mesh: full stall
+         torque over about 2 degrees). Written by graspilc.hands.servo. -->
+    <fixed name="thumb_gear" stiffness="28.6" springlength="-0.0043633 0.0043633">
+      <joint joint="thumb_motor" coef="1"/>
+      <joint joint="thumb_servo" coef="-1"/>
+    </fixed>
+    <fixed name="index_gear" stiffness="5.0" springlength="-0.0087266 0.0087266">
+      <joint joint="index_motor" coef="1"/>
+      <joint joint="index_servo" coef="-1"/>
+    </fixed>
+    <fixed name="middle_gear" stiffness="5.0" springlength="-0.0087266 0.0087266">
+      <joint joint="middle_motor" coef="1"/>
+      <joint joint="middle_servo" coef="-1"/>
+    </fixed>
+    <fixed name="ring_gear" stiffness="5.0" springlength="-0.0087266 0.0087266">
+      <joint joint="ring_motor" coef="1"/>
+      <joint joint="ring_servo" coef="-1"/>
+    </fixed>
+    <fixed name="little_gear" stiffness="5.0" springlength="-0.0087266 0.0087266">
+      <joint joint="little_motor" coef="1"/>
+      <joint joint="little_servo" coef="-1"/>
+    </fixed>
   </tendon>
 
   <actuator>
-    <!-- Hobby-servo position loop, torque limited to the stall torque. kp: full stall
-         torque at 2 degrees of error for the MG995 (1.0 / 0.0349 = 28.6 N m/rad) and
-         2 degrees for the SG90 (0.176 / 0.0349 = 5.0 N m/rad). timeconst: first-order
-         lag of the servo's set point, 60 ms: the analog servo's small-step response
-         under load (50 Hz pulse frame, proportional drive that weakens near the set
-         point); the calibrated parameter that sets the plant's time constant. -->
+    <!-- The analog servo's motor: ctrl is the drive, -1..1 of full voltage, which
+         graspilc.hands.mujoco sets each physics step from the servo's comparator and
+         pulse stretcher (graspilc.hands.servo); gear = the stall torque (N m). -->
+    <motor name="thumb_motor" joint="thumb_motor" gear="1.0" ctrlrange="-1 1"/>
+    <motor name="index_motor" joint="index_motor" gear="0.176" ctrlrange="-1 1"/>
+    <motor name="middle_motor" joint="middle_motor" gear="0.176" ctrlrange="-1 1"/>
+    <motor name="ring_motor" joint="ring_motor" gear="0.176" ctrlrange="-1 1"/>
+    <motor name="little_motor" joint="little_motor" gear="0.176" ctrlrange="-1 1"/>
+    <!-- The idealised servo of earlier versions (MujocoHand(servo="ideal"), for
+         comparison; switched off otherwise): a position loop on the horn, torque limited
+         to the stall torque, kp = stall torque at 2 degrees of error, and a 60 ms
+         first-order lag of its set point. -->
     <position name="thumb" joint="thumb_servo" kp="28.6" timeconst="0.06" forcerange="-1.0 1.0" ctrlrange="0 3.1416"/>
     <position name="index" joint="index_servo" kp="5.0" timeconst="0.06" forcerange="-0.176 0.176" ctrlrange="0 3.1416"/>
     <position name="middle" joint="middle_servo" kp="5.0" timeconst="0.06" forcerange="-0.176 0.176" ctrlrange="0 3.1416"/>
