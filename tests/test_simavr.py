@@ -430,3 +430,40 @@ def test_a_campaign_through_the_firmware_learns(elf: Path, tmp_path: Path) -> No
     assert thumb["delay_samples"] == 2  # the plant's sample and the board's
     assert [it["failed"] for it in thumb["iterations"]] == [0, 0, 0, 0]
     assert norms[2] <= 0.5 * norms[0]
+
+
+def test_the_mujoco_hand_behind_the_chip_is_driven_by_the_firmwares_own_pulses(elf: Path) -> None:
+    """No re-dither: each period the MuJoCo servos read the three frames the chip emitted,
+    +, -, + DITHER_COUNTS around the command, 20 ms apart, when the chip sent them."""
+    from graspilc.hands.mujoco import MujocoHand
+
+    class Recording(MujocoHand):
+        def __init__(self) -> None:
+            super().__init__("spool", noise_std_n=0.0)
+            self.frames: list = []
+
+        def step_pulses(self, frames):  # type: ignore[no-untyped-def]
+            self.frames.append(frames)
+            return super().step_pulses(frames)
+
+    hand = Recording()
+    u = np.array([40.0, 30.0, 20.0, 50.0, 60.0])
+    with FirmwareEmulator(hand, elf, speed=0) as fw, SerialHand(fw.port) as host:
+        host.limits = SafetyLimits(max_slew_deg_per_s=1e6)
+        host.reset()
+        for _ in range(6):
+            host.step(u)
+        n = len(hand.frames)
+        for _ in range(4):
+            host.step(u)
+        assert fw.chip.wait(lambda: len(hand.frames) > n + 4, 5.0)
+    want_us = CAL.intended_us(np.round(u * 100))
+    for frames in hand.frames[n : n + 4]:
+        assert len(frames) == 3
+        starts = np.array([f[0] for f in frames])
+        # the first frame 4 ms after the tick's ADC read (the read and the tick's work)
+        assert 0.0 < starts[0] < 0.005
+        assert_allclose(np.diff(starts), 0.020, atol=1e-4)
+        widths = np.array([CAL.min_us + f[1] * (CAL.max_us - CAL.min_us) / 180 for f in frames])
+        sign = np.array([[1.0], [-1.0], [1.0]])
+        assert_allclose(widths, want_us + sign * CAL.dither_us, atol=1.0)

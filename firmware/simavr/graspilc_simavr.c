@@ -12,10 +12,12 @@
  *     port PATH                     the pty to open, once at start
  *     reset US CAUSE                the chip reset at simulated time US (power, host, watchdog)
  *     host US open|closed           a host opened or closed the pty
- *     tick US W0..W4 LO0..LO4 HI0..HI4 N
+ *     tick US W0..W4 LO0..LO4 HI0..HI4 N [PIN RISE_US WIDTH_US]...
  *                                   the firmware started reading its FSRs (a new sample):
  *                                   last servo pulse width on D3 D5 D6 D9 D10 (us), the
- *                                   shortest and longest since the previous tick, pulses seen.
+ *                                   shortest and longest since the previous tick, pulses seen,
+ *                                   then each of those pulses (the first MAX_LOG): its pin
+ *                                   (0..4), when it rose and how wide it was (us).
  *                                   The chip waits for the answer "adc":
  *   controller -> harness
  *     adc MV0..MV4                  voltages on A0..A4 (mV) for this sample
@@ -57,6 +59,7 @@
 #include <sim_time.h>
 
 #define N_SERVOS 5
+#define MAX_LOG 32             /* pulses logged per tick: 15 in a 56.8 ms period */
 #define POLL_US 100
 #define TICK_GAP_US 2000       /* an ADC conversion after this long idle starts a sample */
 #define MAX_DEBT_NS 50000000LL /* pacing: behind wall time by more than this is forgiven */
@@ -82,6 +85,8 @@ static struct {
   avr_cycle_count_t rise[N_SERVOS];
   double width[N_SERVOS], lo[N_SERVOS], hi[N_SERVOS];
   long pulses;
+  int n_log;
+  struct { int pin; double rise_us, width_us; } log[MAX_LOG];
   struct timespec wall0;
   long long debt_ns;   /* wall time forgiven by the pacing */
   char in[4096];       /* controller input not yet parsed */
@@ -155,6 +160,12 @@ static void pin_hook(avr_irq_t *irq, uint32_t value, void *param) {
     g.width[i] = w;
     if (w < g.lo[i]) g.lo[i] = w;
     if (w > g.hi[i]) g.hi[i] = w;
+    if (g.n_log < MAX_LOG) {
+      g.log[g.n_log].pin = i;
+      g.log[g.n_log].rise_us = (double)g.rise[i] * 1e6 / g.avr->frequency;
+      g.log[g.n_log].width_us = w;
+      ++g.n_log;
+    }
     g.rise[i] = 0;
     ++g.pulses;
   }
@@ -172,10 +183,14 @@ static void adc_trigger_hook(avr_irq_t *irq, uint32_t value, void *param) {
   for (int i = 0; i < N_SERVOS; ++i) printf(" %.4f", g.width[i]);
   for (int i = 0; i < N_SERVOS; ++i) printf(" %.4f", g.lo[i] > 1e8 ? 0.0 : g.lo[i]);
   for (int i = 0; i < N_SERVOS; ++i) printf(" %.4f", g.hi[i]);
-  printf(" %ld\n", g.pulses);
+  printf(" %ld", g.pulses);
+  for (int k = 0; k < g.n_log; ++k)
+    printf(" %d %.1f %.4f", g.log[k].pin, g.log[k].rise_us, g.log[k].width_us);
+  printf("\n");
   fflush(stdout);
   for (int i = 0; i < N_SERVOS; ++i) g.lo[i] = 1e9, g.hi[i] = 0;
   g.pulses = 0;
+  g.n_log = 0;
   char line[256];
   while (!g.quit && read_line(line, sizeof line, 1)) {
     unsigned mv[N_SERVOS];

@@ -27,16 +27,17 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
 from graspilc.closing import Closing
 from graspilc.errors import HandError
-from graspilc.hands.base import Hand
+from graspilc.hands.base import Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
 from graspilc.hands.servo import ServoCalibration
 
@@ -116,6 +117,9 @@ class Tick:
         the previous tick (us); 0 before the first pulse.
     pulses : int
         Pulses measured since the previous tick (all five pins).
+    log : ndarray, shape (P, 3)
+        Each of those pulses in order (the first 32): pin (0..4, D3 ... D10), rise time
+        (us since power-on) and width (us).
     """
 
     time_us: float
@@ -123,6 +127,7 @@ class Tick:
     shortest_us: npt.NDArray[np.float64]
     longest_us: npt.NDArray[np.float64]
     pulses: int
+    log: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 Sampler = Callable[[Tick], npt.ArrayLike]
@@ -224,7 +229,7 @@ class Chip(Closing):
                 if words[0] == "tick":
                     v = [float(w) for w in words[1:]]
                     tick = Tick(v[0], np.array(v[1:6]), np.array(v[6:11]), np.array(v[11:16]),
-                                int(v[16]))  # fmt: skip
+                                int(v[16]), np.array(v[17:]).reshape(-1, 3))  # fmt: skip
                     counts = np.asarray(self.sample(tick), dtype=np.int64)
                     if counts.shape != (5,) or np.any((counts < 0) | (counts > 1023)):
                         raise HandError(f"expected five ADC counts in 0..1023, found {counts}")
@@ -313,13 +318,26 @@ class Chip(Closing):
             raise HandError(f"the emulated chip's inputs failed: {self.error!r}") from self.error
 
 
+@runtime_checkable
+class PulseDriven(Protocol):
+    """A hand whose servo model reads pulses frame by frame
+    (:meth:`graspilc.hands.mujoco.MujocoHand.step_pulses`)."""
+
+    def step_pulses(self, frames: Sequence[tuple[float, npt.ArrayLike]]) -> Reading:
+        """One period driven by these frames: (start after the period's, pulses in deg)."""
+        ...
+
+
 class FirmwareEmulator(Closing):
     """The firmware on simavr with ``hand`` behind its pins: what ``emulate --firmware`` runs.
 
-    At every board tick the pulse widths the firmware sent since the previous one become
-    one ``hand.step`` (degrees, through ``pins.h``'s calibration), and the hand's forces the
-    ADC voltages of that tick. The hand is reset once, when the emulator starts (the object
-    placed); the board's RESET only opens the fingers, as on the real hand.
+    At every board tick the pulses the firmware sent since the previous one drive one
+    period of the hand: frame by frame, as the chip emitted them (widths and times), for a
+    hand that models servo frames (:class:`PulseDriven`, the MuJoCo hand), else as one
+    ``hand.step`` of their mid-width (degrees, through ``pins.h``'s calibration); the
+    hand's forces become the ADC voltages of that tick. The hand is reset once, when the
+    emulator starts (the object placed); the board's RESET only opens the fingers, as on
+    the real hand.
 
     Parameters
     ----------
@@ -353,19 +371,45 @@ class FirmwareEmulator(Closing):
         self.spec = spec
         self.calibration = ServoCalibration.from_pins_h()
         self.applied_deg: list[npt.NDArray[np.float64]] = []
+        self._last_tick_us: float | None = None
         reading = hand.reset() if seed is None else hand.reset(seed=seed)
         self._counts = force_to_counts(reading.force_n, spec)
         self.chip = Chip(self._sample, elf, speed)
         self.port = self.chip.port
 
     def _sample(self, tick: Tick) -> npt.ArrayLike:
-        # The frames since the last tick carry the command ± the dither: their mid-width is
-        # the command, which the hand's own servo-frame model (hands.mujoco) dithers again.
-        deg = self.calibration.to_deg(0.5 * (tick.shortest_us + tick.longest_us))
-        reading = self.hand.step(deg)
+        frames = self._frames(tick)
+        if frames is not None and isinstance(self.hand, PulseDriven):
+            # A hand that models the servo frames gets the pulses the firmware sent.
+            reading = self.hand.step_pulses(frames)
+            deg = frames[0][1]
+        else:  # one command per tick: the frames' mid-width, the command without its dither
+            deg = self.calibration.to_deg(0.5 * (tick.shortest_us + tick.longest_us))
+            reading = self.hand.step(deg)
+        self._last_tick_us = tick.time_us
         self.applied_deg.append(deg)
         self._counts = force_to_counts(reading.force_n, self.spec)
         return self._counts
+
+    def _frames(self, tick: Tick) -> list[tuple[float, npt.NDArray[np.float64]]] | None:
+        """The servo frames since the previous tick, from the pulses the harness logged:
+        each frame's start (its thumb pulse's rise) after that tick (s) and its five pulses
+        as positions (degrees). None at the first tick or without a full frame."""
+        log = tick.log
+        if self._last_tick_us is None or log.shape[0] < 5 or int(log[0, 0]) != 0:
+            return None
+        period_s = float(getattr(self.hand, "period_s", 0.0568))
+        frames = []
+        starts = np.flatnonzero(log[:, 0] == 0)
+        for a, b in zip(starts, [*starts[1:], log.shape[0]], strict=True):
+            pins, widths = log[a:b, 0].astype(int), log[a:b, 2]
+            if sorted(pins.tolist()) != list(range(5)):
+                continue  # a frame cut by the tick: its pulses come with the next one
+            width = np.zeros(5)
+            width[pins] = widths
+            offset_s = (log[a, 1] - self._last_tick_us) * 1e-6
+            frames.append((min(max(offset_s, 0.0), period_s), self.calibration.to_deg(width)))
+        return frames or None
 
     def close(self) -> None:
         """Stop the chip and release the hand."""
