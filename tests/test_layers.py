@@ -18,7 +18,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("graspilc", "errors", "objects", "seeds", "atomicfile", "closing")),
     ("maths", ("lti", "sysid", "youla", "ilc", "convergence", "divergence", "tuning", "paper")),
     ("hands", ("hands", "hands.*")),
-    ("loop", ("loop", "calibrate")),
+    ("loop", ("loop", "calibrate", "deadband")),
     (
         "studies and campaigns",
         (

@@ -17,7 +17,7 @@ from rich.markup import escape
 from graspilc.cli.options import floats
 from graspilc.cli.output import console, err_console, fail, print_json, run_or_fail
 
-__all__ = ["emulate", "hand_calibrate", "hand_check", "ports"]
+__all__ = ["emulate", "hand_calibrate", "hand_check", "hand_deadband", "ports"]
 
 
 def ports(as_json: bool = typer.Option(False, "--json", help="Print JSON.")) -> None:
@@ -121,6 +121,85 @@ def hand_calibrate(
             highlight=False,
         )
     console.print(f"wrote {path}; the serial backend uses it from now on", highlight=False)
+
+
+def hand_deadband(
+    port: str | None = typer.Option(
+        None, "--port", help="Serial port or pyserial URL of the board (or an emulator's)."
+    ),
+    backend: str | None = typer.Option(
+        None, "--backend", help="mujoco: measure the simulated hand instead of a board."
+    ),
+    object_name: str = typer.Option("spool", "--object", help="Object, with --backend."),
+    servo: str = typer.Option("analog", "--servo", help="Servo model, with --backend."),
+    dither: bool = typer.Option(
+        False, "--dither/--no-dither", help="With --backend: the board's pulse dither on."
+    ),
+    fingers: str = typer.Option(
+        "thumb,index,middle,ring,little", "--fingers", help="Comma-separated fingers."
+    ),
+    preload: float = typer.Option(1.0, "--preload", help="Command past contact (degrees)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the hand's reset."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+) -> None:
+    """Measure each finger's servo dead band from its force, a finger in contact.
+
+    Closes the fingers on the object in the hand, then steps each command down and up
+    in 1 us pulse increments, reversing after every move; the smallest reversing step
+    that changes the force is the dead band. A board dithers its pulses, which hides the
+    dead band: on a board the result is the dead band its dither leaves.
+    """
+    from graspilc.deadband import measure_deadband
+    from graspilc.hands.base import Hand
+
+    if (port is None) == (backend is None):
+        fail("give either --port (a board or an emulator) or --backend mujoco")
+    if backend is not None and backend != "mujoco":
+        fail(f"--backend: expected mujoco, found {backend!r}")
+    names = tuple(f.strip() for f in fingers.split(",") if f.strip())
+
+    def job() -> Any:
+        hand: Hand
+        if port is not None:
+            from graspilc.hands.calibration import default_calibration
+            from graspilc.hands.serial import SerialHand
+
+            hand = SerialHand(port, calibration=default_calibration())
+        else:
+            from graspilc.hands.mujoco import DITHER_DEG, MujocoHand
+
+            hand = MujocoHand(
+                object_name, seed=seed, servo=servo, dither_deg=DITHER_DEG if dither else 0.0
+            )
+        with hand:
+            return measure_deadband(hand, names, seed=seed, preload_deg=preload)
+
+    result = run_or_fail(job)
+    rows = [
+        {
+            "finger": f,
+            "deadband_us": float(us),
+            "deadband_deg": float(deg),
+            "reversals_us": [float(v) for v in rev],
+        }
+        for f, us, deg, rev in zip(
+            result.fingers,
+            result.deadband_us,
+            result.deadband_deg,
+            result.reversals_us,
+            strict=True,
+        )
+    ]
+    if as_json:
+        print_json(rows)
+        return
+    for row in rows:
+        steps = ", ".join(f"{v:g}" for v in row["reversals_us"])
+        console.print(
+            f"{row['finger']}: dead band {row['deadband_us']:.1f} us "
+            f"({row['deadband_deg']:.3f} deg; reversing steps {steps} us)",
+            highlight=False,
+        )
 
 
 def emulate(

@@ -1,0 +1,52 @@
+"""The dead band measured from the force of a finger in contact, against the modelled one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from numpy.testing import assert_allclose
+from typer.testing import CliRunner
+
+from graspilc.cli import app
+from graspilc.deadband import measure_deadband
+from graspilc.errors import ConfigError
+from graspilc.hands.mujoco import MujocoHand
+
+runner = CliRunner()
+
+
+def test_finds_the_modelled_dead_band_of_a_servo_that_holds_its_load() -> None:
+    # The idealised servo holds its set point whatever the load, so its force shows the
+    # dead band the model was built with: 5 us (MG995 thumb), 10 us (SG90 index).
+    hand = MujocoHand("spool", seed=0, servo="ideal", dither_deg=0.0)
+    result = measure_deadband(hand, ("thumb", "index"), reversals=2)
+    assert result.fingers == ("thumb", "index")
+    assert_allclose(result.deadband_us, [5.0, 10.0], rtol=0.2)
+    assert_allclose(result.deadband_deg, hand._deadband[:2], rtol=0.2)
+
+
+def test_the_boards_dither_hides_the_dead_band() -> None:
+    hand = MujocoHand("spool", seed=0, servo="ideal")  # the firmware's +-5 us dither
+    result = measure_deadband(hand, ("thumb",), reversals=2)
+    assert result.deadband_us[0] < 0.3 * 5.0
+
+
+def test_refuses_unknown_fingers_and_bad_steps() -> None:
+    hand = MujocoHand("spool", seed=0, servo="ideal")
+    with pytest.raises(ConfigError, match=r"expected fingers among .*found \['pinky'\]"):
+        measure_deadband(hand, ("pinky",))
+    with pytest.raises(ConfigError, match="expected 0 < step_us <= max_step_us"):
+        measure_deadband(hand, ("thumb",), step_us=0.0)
+
+
+def test_command_line_reports_us_and_degrees() -> None:
+    args = ["hand", "deadband", "--backend", "mujoco", "--servo", "ideal", "--fingers", "thumb"]
+    result = runner.invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    (row,) = json.loads(result.stdout)
+    assert row["finger"] == "thumb"
+    assert_allclose([row["deadband_us"], row["deadband_deg"]], [5.0, 0.485], rtol=0.2)
+    refused = runner.invoke(app, ["hand", "deadband"])
+    assert refused.exit_code == 2
+    assert "give either --port" in refused.stderr
