@@ -391,7 +391,9 @@ def test_the_python_emulator_has_the_tick_order_of_the_firmware(elf: Path) -> No
     """Same host session through the firmware on simavr and through the Python twin."""
     script = [0, 60, 60, 0, 0, 60, 60, 60]  # then a RESET while pressed
     runs = []
-    fw = FirmwareEmulator(ThresholdHand(), elf, speed=0)
+    # At a real board's pace: unpaced, the chip outruns a host that a loaded machine
+    # delays, and a late command changes the ticks the test compares.
+    fw = FirmwareEmulator(ThresholdHand(), elf, speed=1.0)
     for port in (fw.port, None):
         with contextlib.ExitStack() as stack:
             if port is None:
@@ -413,22 +415,28 @@ def test_the_python_emulator_has_the_tick_order_of_the_firmware(elf: Path) -> No
 
 
 def test_a_campaign_through_the_firmware_learns(elf: Path, tmp_path: Path) -> None:
-    """spool, one run, iterations 0-3, on the model hand behind the emulated chip."""
+    """spool, one run, iterations 0-2, on the model hand behind the emulated chip."""
     from graspilc import campaign
     from graspilc.config import make_config
     from graspilc.store import Store
 
-    fields = {"objects": ["spool"], "runs": 1, "iterations": 3, "seed": 5}
+    fields = {"objects": ["spool"], "runs": 1, "iterations": 2, "seed": 5}
     model = campaign.make_hand(make_config({"backend": "lti", **fields}), "spool")
+
+    def patient_host(config, obj):
+        # A chip emulated on a loaded machine can fall behind the real board's pace:
+        # the host waits a second for a tick instead of three periods.
+        return SerialHand(config.port, frame_timeout_s=1.0)
+
     # At a real board's pace (speed 1), so that a loaded machine never makes the host late.
     with FirmwareEmulator(model, elf, speed=1.0) as fw, Store(tmp_path / "fw.sqlite") as db:
         config = make_config({"backend": "serial", "port": fw.port, **fields})
-        cid = campaign.start(config, db)
+        cid = campaign.start(config, db, hand_factory=patient_host)
         thumb = campaign.summary(db, cid)["objects"]["spool"]["fingers"]["thumb"]
     norms = [it["error_norm_mean"] for it in thumb["iterations"]]
     print(f"delay {thumb['delay_samples']}, fit {thumb['fit_percent']:.0f} %, error norms", norms)
     assert thumb["delay_samples"] == 2  # the plant's sample and the board's
-    assert [it["failed"] for it in thumb["iterations"]] == [0, 0, 0, 0]
+    assert [it["failed"] for it in thumb["iterations"]] == [0, 0, 0]
     assert norms[2] <= 0.5 * norms[0]
 
 

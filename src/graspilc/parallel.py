@@ -18,6 +18,7 @@ import multiprocessing
 import os
 import select
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -69,6 +70,8 @@ def versions() -> dict[str, str]:
     return {"graspilc": metadata.version("graspilc"), "mujoco": mujoco.__version__}
 
 
+PR_SET_PDEATHSIG = 1
+"""Linux's prctl option: the signal a process gets when its parent ends."""
 PARENT_POLL_S = 0.2
 """How often a worker process checks that the campaign's process is still alive (s)."""
 
@@ -82,6 +85,22 @@ def _init_worker(campaign_pid: int) -> None:
     # wait forever, keeping its forkserver alive too. Watch the campaign's process itself:
     # a worker's parent may be the forkserver, which outlives it.
     threading.Thread(target=_exit_with, args=(campaign_pid,), daemon=True).start()
+    # And where Linux offers it, die with the parent: the forkserver leaves the moment
+    # the campaign does, and the kernel then stops a worker even in a long C call that
+    # holds the GIL (the watching thread waited up to 0.8 s for one).
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):  # no prctl here: the watching thread is enough
+        return
 
 
 def _exit_with(campaign_pid: int) -> None:
