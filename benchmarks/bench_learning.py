@@ -24,7 +24,7 @@ import numpy as np
 from common import LAWS, NO_GUARD, OBJECTS, Plan, fmt, save_figure, temporary_campaign
 from graspilc import campaign, loop
 from graspilc.config import CampaignConfig
-from graspilc.floor import CONVERGED_ITERATIONS, campaign_floor
+from graspilc.floor import campaign_floor
 from graspilc.hands.mujoco import FSR_NOISE_STD_N, MujocoHand
 
 __all__ = ["FIGURE", "figure", "law_config", "markdown", "run_campaign", "section", "seed_spread"]
@@ -162,11 +162,11 @@ def seed_spread(plan: Plan) -> dict[str, Any]:
     Each seed's campaign (``CampaignConfig(runs=plan.spread_runs, seed=s)``: its own
     identification experiment, design and learning) is judged against its own floor, run
     0's last feedforward replayed ``plan.floor_replays`` times
-    (:func:`graspilc.floor.campaign_floor`): converged (mean of iterations 3-6) / floor,
+    (:func:`graspilc.floor.campaign_floor`): converged (the summary's, mean of the last four
+    iterations) / floor,
     iteration 1 / iteration 0, the identification's validation fit; a refused object is
     counted, not scored.
     """
-    first, last = CONVERGED_ITERATIONS
     seeds: dict[str, dict[str, Any]] = {}
     for seed in plan.spread_seeds:
         config = CampaignConfig(runs=plan.spread_runs, seed=seed)
@@ -180,7 +180,7 @@ def seed_spread(plan: Plan) -> dict[str, Any]:
                     continue
                 means = [i["error_norm_mean"] for i in thumb["iterations"]]
                 fl = campaign_floor(store, cid, obj, plan.floor_replays, 0)["fingers"]["thumb"]
-                converged = float(np.mean(means[first : last + 1]))
+                converged = float(thumb["converged_n"])
                 per[obj] = {"refused": False, "mean": means, "fit_percent": thumb["fit_percent"],
                             "floor_n": fl["floor_n"], "converged_n": converged,
                             "converged_over_floor": converged / fl["floor_n"],
