@@ -7,6 +7,7 @@ puts a Python twin of the firmware, or the AVR build on simavr, on a pseudo-term
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -217,6 +218,12 @@ def hand_deadband(
         )
 
 
+BENCH_WEIGHTS = "0,0.98,1.96,4.9,9.81,14.7"
+BENCH_FINGERS = "thumb,index,middle,ring,little"
+MAX_WEIGHT_N = 19.62
+"""The FSR's full scale (N): a heavier weight only saturates it."""
+
+
 def emulate(
     firmware: bool = typer.Option(
         False,
@@ -237,10 +244,10 @@ def emulate(
         2000.0, "--fsr-ohm", help="FSR resistance at full scale (ohm; datasheet 2000)."
     ),
     weights: str = typer.Option(
-        "0,0.98,1.96,4.9,9.81,14.7", "--weights", help="bench: the weights, as calibrate asks."
+        BENCH_WEIGHTS, "--weights", help="bench: the weights, as calibrate asks."
     ),
     fingers: str = typer.Option(
-        "thumb,index,middle,ring,little", "--fingers", help="bench: fingers, as calibrate asks."
+        BENCH_FINGERS, "--fingers", help="bench: fingers, as calibrate asks."
     ),
     speed: float = typer.Option(
         1.0, "--speed", help="--firmware: chip clock against real time (0: as fast as possible)."
@@ -263,6 +270,17 @@ def emulate(
 
     if backend not in ("lti", "mujoco", "bench"):
         fail(f"--backend: expected lti, mujoco or bench, found {backend!r}")
+    from graspilc.objects import OBJECTS
+
+    if object_name not in OBJECTS:
+        fail(f"--object: expected one of {', '.join(OBJECTS)}, found {object_name!r}")
+    bench_only = {"--weights": weights != BENCH_WEIGHTS, "--fingers": fingers != BENCH_FINGERS}
+    given = [name for name, changed in bench_only.items() if changed]
+    if backend != "bench" and given:
+        fail(
+            f"{' and '.join(given)}: the weights and fingers of the calibration bench, found "
+            f"with --backend {backend}; add --backend bench, or leave them out"
+        )
     if elf is not None and not firmware:
         fail(f"expected --firmware before the ELF {elf!r}, found it alone; add --firmware")
     from graspilc.campaign import make_hand
@@ -283,7 +301,10 @@ def emulate(
         names = [f.strip() for f in fingers.split(",") if f.strip()]
         if not names or set(names) - set(FINGERS):
             fail(f"--fingers: expected names among {', '.join(FINGERS)}, found {fingers!r}")
-        hand = WeightBench(floats(weights, "--weights"), names, seed=seed)
+        loads = floats(weights, "--weights")
+        if not all(math.isfinite(w) and 0.0 <= w <= MAX_WEIGHT_N for w in loads):
+            fail(f"--weights: expected forces of 0 to {MAX_WEIGHT_N:g} N, found {weights!r}")
+        hand = WeightBench(loads, names, seed=seed)
     else:
         config = run_or_fail(
             lambda: make_config({"backend": backend, "objects": [object_name], "seed": seed})
