@@ -227,10 +227,15 @@ def test_a_gain_that_learns_too_hard_is_held_by_the_limits_and_warned(tmp_path):
     with Store(tmp_path / "s.sqlite") as db:
         cid = campaign.start(cfg, db)
         out = campaign.summary(db, cid)
+        reference = db.iterations(cid)["spool", "thumb"][0][0].reference
     its = out["objects"]["spool"]["iterations"]
     assert all(it["runs"] == 1 and it["failed"] == 0 for it in its)
     means = [it["error_norm_mean"] for it in its]
-    assert max(means[3:]) < 2.0 * means[0]
+    # Unconstrained, the error would grow 1.6x per grasp (43x over 8 grasps); held by the
+    # limits it overshoots once, then recovers (nothing wound up) and stops growing, below
+    # the error of no force at all.
+    assert means[-1] < min(0.5 * max(means), np.linalg.norm(reference))
+    assert means[-1] <= 1.05 * means[-3]
     warnings = out["objects"]["spool"]["fingers"]["thumb"]["warnings"]
     assert any("the error ends above iteration 0" in w for w in warnings)
 

@@ -17,7 +17,7 @@ from graspilc.cli import app
 from graspilc.cli.campaigns import percent_change
 from graspilc.config import load_config, make_config
 from graspilc.errors import ConfigError
-from graspilc.hands.base import Reading
+from graspilc.hands.base import FINGERS, Reading
 from graspilc.store import Store
 
 runner = CliRunner()
@@ -225,24 +225,26 @@ def test_a_finger_refused_on_a_later_object_leaves_the_campaign_going(tmp_path):
         cid = campaign.start(cfg, db, hand_factory=factory)
         out = campaign.summary(db, cid)
         runs = {(r.object, r.finger, r.run): r for r in db.runs(cid)}
-        assert db.model(cid, "ball", "index") is not None  # the evidence is kept
         assert db.design(cid, "ball", "index") is None
     assert out["status"] == "finished"
     assert set(out["objects"]["spool"]["fingers"]) == {"thumb", "index"}
     assert set(out["objects"]["ball"]["fingers"]) == {"thumb"}
     why = out["objects"]["ball"]["refused"]["index"]
-    assert why.startswith("ball, index: the identified model P =")
-    assert "explains the identification grasp poorly" in why
+    # every experiment was tried before the refusal, and each attempt says what was wrong
+    assert "identification experiments give no model a design can use" in why
+    assert "attempt 1:" in why and "attempt 3:" in why
     assert out["objects"]["spool"]["refused"] == {}
     assert [runs[("ball", "index", r)].iterations for r in (0, 1)] == [0, 0]
     assert runs[("ball", "index", 1)].stop_reason == "refused: " + why
     assert runs[("ball", "thumb", 1)].iterations == 3
-    # A resume refuses the same finger from the stored model and grasps nothing more.
+    # A resume identifies the refused finger again (new experiments, new seeds); still
+    # dead, it is refused again, and no learning grasp is added.
     with Store(path) as db:
         before = len(db.done(cid))
         campaign.resume(db, cid, hand_factory=factory)
         assert len(db.done(cid)) == before
-        assert campaign.summary(db, cid)["objects"]["ball"]["refused"]["index"] == why
+        again = campaign.summary(db, cid)["objects"]["ball"]["refused"]["index"]
+        assert "identification experiments give no model a design can use" in again
     shown = runner.invoke(app, ["runs", "show", str(cid), "--store", str(path)])
     assert shown.exit_code == 0 and "refused: ball, index" in shown.stdout
 
@@ -262,11 +264,23 @@ def test_run_help_lists_objects_and_fingers():
     assert "spool, ball, dowel" in text and "thumb, index, middle, ring, little" in text
 
 
-def test_refused_finger_is_warned_on_the_command_line(tmp_path):
+def test_refused_finger_is_warned_on_the_command_line(tmp_path, monkeypatch):
+    from graspilc import planning
+
+    identify = planning.identify
+
+    def index_refused(hand, fingers, *args):  # the model hand identifies every finger
+        records = identify(hand, fingers, *args)
+        return [
+            "its FSR reads nothing (test)" if f == FINGERS.index("index") else r
+            for f, r in zip(fingers, records, strict=True)
+        ]
+
+    monkeypatch.setattr(planning, "identify", index_refused)
     result = runner.invoke(
         app,
         ["run", *LTI, "--object", "spool", "--fingers", "thumb,index", "--json"]
-        + ["--store", str(tmp_path / "s.sqlite")],
+        + ["--workers", "1", "--store", str(tmp_path / "s.sqlite")],
     )
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)

@@ -74,7 +74,8 @@ def test_damaged_frames_fail_grasps_that_are_never_learned_from(tmp_path):
 def test_a_disconnect_interrupts_the_campaign_and_it_resumes(tmp_path):
     cfg_lti = make_config({"backend": "lti", **FIELDS})
     store = tmp_path / "s.sqlite"
-    cut = LinkFaults(disconnect_after=450)  # mid-way through the learning grasps
+    # mid-way through the learning grasps, after the identification's (two or more grasps)
+    cut = LinkFaults(disconnect_after=800)
     with emulated_port(campaign.make_hand(cfg_lti, "spool"), link=cut, watchdog_s=5.0) as port:
         cfg = make_config({"backend": "serial", "port": port, **FIELDS})
         with Store(store) as db, pytest.raises(HandError):
