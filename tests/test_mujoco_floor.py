@@ -67,5 +67,7 @@ def test_model_loads_and_steps_on_the_pinned_mujoco_floor(tmp_path):
     assert out.returncode == 0, out.stderr
     got_version, ntendon, nu, ncon, _, time_s = out.stdout.split()
     assert got_version == version
-    assert int(nu) == 5 and int(ntendon) >= 5  # a servo and a cable per finger
+    # per finger a cable and two actuators: the analog servo's motor and the ideal servo's
+    # position loop (one of them switched off)
+    assert int(nu) == 10 and int(ntendon) >= 5
     assert float(time_s) > 0.9

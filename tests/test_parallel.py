@@ -106,7 +106,7 @@ def test_the_serial_backend_and_bad_pool_options_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="expected --workers >= 1"), parallel.open_pool(0):
         pass
     result = runner.invoke(app, ["run", "--workers", "0", "--store", str(tmp_path / "n.sqlite")])
-    assert result.exit_code == 2 and "--workers: expected 1 or more" in result.stderr
+    assert result.exit_code == 2 and "--workers: expected 1 to 256, found 0" in result.stderr
     assert not (tmp_path / "n.sqlite").exists()  # a refusal writes nothing
 
 

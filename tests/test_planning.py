@@ -91,14 +91,15 @@ def test_the_model_a_campaign_designs_from_is_the_plants(tmp_path):
 
 def test_a_model_the_papers_inverse_cannot_use_is_identified_again():
     """A zero outside the unit circle is no model for L = 1/T: the experiment is repeated
-    and the first model without it kept; on a plant that has such a zero, the model is kept
-    after every attempt and its design refused with the advice of norm-optimal."""
+    and the first model without it kept; on a plant whose zero the data show outside
+    (-2.0: the fit keeps it there, where a zero near -1 would be held inside), the model is
+    kept after every attempt and its design refused with the advice of norm-optimal."""
     from graspilc.hands.base import Hand
     from graspilc.hands.lti import LtiHand
     from graspilc.lti import make_tf
 
     den = [1.0, -0.9748, 0.3442]
-    nmp, paper = make_tf([0.62, 0.79], den, 0.0568), make_tf([0.7902, 0.6208], den, 0.0568)
+    nmp, paper = make_tf([0.47, 0.941], den, 0.0568), make_tf([0.7902, 0.6208], den, 0.0568)
 
     class Swapped(Hand):
         """The plant ``first`` for the first grasp (two resets), then ``then``."""
@@ -129,7 +130,7 @@ def test_a_model_the_papers_inverse_cannot_use_is_identified_again():
     hand = Swapped(nmp, nmp)
     (m,) = planning.identify(hand, [0], cfg, 3, np.array([10.0]))
     assert not isinstance(m, str) and hand.resets == 2 * (planning.IDENT_ATTEMPTS + 1)
-    assert np.abs(np.roots(m.num)).max() > 1.0  # the plant's -1.27, kept
+    assert np.abs(np.roots(m.num)).max() > 1.0  # the plant's -2.0, kept
     why = planning.design_finger("spool", "thumb", m, cfg)
     assert isinstance(why, str) and "--law norm-optimal" in why
     optimal = make_config({"backend": "lti", "objects": ["spool"], "law": "norm-optimal"})

@@ -360,6 +360,11 @@ def _oe_columns(u: Array, den: Array, nb: int, nk: int, lag: int) -> Array:
     return np.column_stack(cols)
 
 
+ZERO_TEST = 6.63
+"""Chi-square(1) at 1 %: how much better (``N log`` of the SSE ratio) the free fit's zero
+outside ``max_zero`` must explain the log before :func:`fit_oe` keeps it there."""
+
+
 def _oe_solve(
     u: Array, y: Array, den: Array, nb: int, nk: int, lag: int, max_zero: float | None = None
 ) -> tuple[Array, Array]:
@@ -409,9 +414,10 @@ def fit_oe(
     dt : float
         Sample period (s).
     max_zero : float, optional
-        With ``nb = 2``: keep the numerator's zero within this radius (a design that
-        inverts the plant needs it inside the unit circle; a zero near -1 is what the
-        data show least, so noise puts it outside).
+        With ``nb = 2``: keep the numerator's zero within this radius unless the data
+        show it outside (:data:`ZERO_TEST`). A design that inverts the plant needs it
+        inside the unit circle, and a zero near -1 is what the data show least, so noise
+        puts it outside; a plant whose zero is really there keeps it.
 
     Returns
     -------
@@ -429,18 +435,30 @@ def fit_oe(
     starts = [_stable(np.concatenate([[1.0], with_offset[0][:na]]))]
     starts += [np.real(np.poly(np.full(na, p))) for p in OE_STARTS]
 
-    def residual(p: Array) -> Array:
-        return ys - _oe_solve(us, ys, _step_up(np.tanh(p)), nb, nk, lag, max_zero)[1]
+    def search(bound: float | None) -> scipy.optimize.OptimizeResult:
+        def residual(p: Array) -> Array:
+            return ys - _oe_solve(us, ys, _step_up(np.tanh(p)), nb, nk, lag, bound)[1]
 
-    best: scipy.optimize.OptimizeResult | None = None
-    for den0 in starts:
-        p0 = np.arctanh(np.clip(_step_down(den0), -0.999, 0.999))
-        r = scipy.optimize.least_squares(residual, p0, method="lm", xtol=1e-10, ftol=1e-12)
-        if best is None or r.cost < best.cost:
-            best = r
-    assert best is not None
+        best: scipy.optimize.OptimizeResult | None = None
+        for den0 in starts:
+            p0 = np.arctanh(np.clip(_step_down(den0), -0.999, 0.999))
+            r = scipy.optimize.least_squares(residual, p0, method="lm", xtol=1e-10, ftol=1e-12)
+            if best is None or r.cost < best.cost:
+                best = r
+        assert best is not None
+        return best
+
+    best, bound = search(None), None
+    b = _oe_solve(us, ys, _step_up(np.tanh(best.x)), nb, nk, lag)[0]
+    if max_zero is not None and nb == 2 and abs(b[1]) > max_zero * abs(b[0]):
+        # The free fit's zero lies beyond max_zero. Keep it inside unless the data show it
+        # there: a likelihood-ratio test of the one constrained coefficient at 1 %
+        # (N log(SSE_inside / SSE_free) against chi-square(1)'s 6.63).
+        inside = search(max_zero)
+        if ys.size * np.log(max(inside.cost, 1e-300) / max(best.cost, 1e-300)) < ZERO_TEST:
+            best, bound = inside, max_zero
     den = _step_up(np.tanh(best.x))
-    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag, max_zero)
+    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag, bound)
     theta = np.concatenate([den[1:], beta[:nb]])
     offset = float(beta[-1])
     # Jacobian of the simulated response in (a, b, initial state, offset): d ŷ / d a_i is
