@@ -131,6 +131,23 @@ def _check_port(port: str | None) -> None:
                 f"port: expected a serial device at {port!r}, found a file that is not one; "
                 "pick a port `graspilc ports` lists"
             )
+        # Open it as the campaign will (without waiting on a modem line): a device this
+        # user may not open, or one that is no terminal (/dev/null), fails here.
+        try:
+            fd = os.open(port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise ConfigError(
+                f"port: cannot open the serial port {port!r} ({exc.strerror}); on Linux add "
+                "yourself to the dialout group, or pick a port `graspilc ports` lists"
+            ) from None
+        try:
+            if not os.isatty(fd):
+                raise ConfigError(
+                    f"port: expected a serial port at {port!r}, found a device that is not "
+                    "one; pick a port `graspilc ports` lists"
+                )
+        finally:
+            os.close(fd)
     try:
         default_calibration()
     except GraspilcError as exc:
