@@ -7,7 +7,8 @@ closed loop (``graspilc.youla``), and learn a feedforward from grasp to grasp
 
 Every name of :data:`__all__` is importable from here (``from graspilc import design``)
 and every submodule is an attribute (``graspilc.youla``). Both are imported on first
-use, so ``import graspilc`` stays cheap (no SciPy, MuJoCo or matplotlib until needed).
+use, so ``import graspilc`` stays cheap (no SciPy, MuJoCo or matplotlib until needed), and so
+is ``__version__`` (``importlib.metadata`` alone costs about 30 ms to import).
 The guide is ``docs/api.md``.
 """
 
@@ -15,13 +16,9 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
-try:
-    __version__ = version("graspilc")
-except PackageNotFoundError:  # run from a source tree that was never installed
-    __version__ = "0+unknown"
+__version__: str  # resolved by __getattr__ on first use, from the installed package
 
 _EXPORTS: dict[str, str] = {
     # identification
@@ -109,7 +106,9 @@ __all__ = ["__version__", *_EXPORTS]
 
 def __getattr__(name: str) -> Any:
     """Import a public name or a submodule on first use (PEP 562)."""
-    if name in _EXPORTS:
+    if name == "__version__":
+        value = _installed_version()
+    elif name in _EXPORTS:
         value = getattr(importlib.import_module(_EXPORTS[name]), name)
     elif not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}"):
         value = importlib.import_module(f"{__name__}.{name}")
@@ -120,6 +119,15 @@ def __getattr__(name: str) -> Any:
         )
     globals()[name] = value
     return value
+
+
+def _installed_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("graspilc")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "0+unknown"
 
 
 def __dir__() -> list[str]:
