@@ -242,3 +242,112 @@ def test_simulate_names_what_the_linear_prediction_leaves_out():
     assert "one servo step (0.1 degrees) is 1.5 N" in step
     (ring,) = causes((0.5, 0.48))
     assert "C has a pole at z = (-0.96" in ring
+
+
+PAPER_CHOICE = {
+    "margin": 0.3969244821631891,
+    "predicted_initial_n": 32.195197161712926,
+    "predicted_converged_n": 1.148610959573478,
+    "predicted_bias_n": 0.8961678071669329,
+    "noise_amplification": 1.205982705198647,
+    "predicted_feedforward_roughness_n": 4.802697287145835,
+    "predicted_command_roughness_ratio": 2.517989467892858,
+}
+"""`graspilc design` with its defaults, as main computed it before the prediction kept its
+lifted matrices and traced the covariance through Gram matrices (same numbers to 1e-12)."""
+PAPER_CANDIDATES = {  # index: (margin, initial, converged, noise amp., ff and cmd roughness)
+    0: (
+        0.603152801215937,
+        32.195197161712926,
+        1.0845575715068587,
+        1.4328402248559378,
+        72.02581289961438,
+        10.539448518418983,
+    ),
+    13: (
+        0.6066232497108138,
+        32.195197161712926,
+        3.8552319021378167,
+        1.2075600315031234,
+        2.681694434998045,
+        2.5021585474760077,
+    ),
+    41: (
+        0.6480010245983527,
+        32.195197161712926,
+        6.268040691902248,
+        1.0600633848455965,
+        1.3885882520924415,
+        2.124912531136389,
+    ),
+}
+
+
+def test_design_of_the_paper_plant_keeps_its_numbers():
+    dt = 0.0568
+    plant = lti.make_tf((0.7902, 0.6208), (1.0, -0.9748, 0.3442), dt)
+    d = youla.design(plant, youla.target_from_poles((-3.0, -3.0), dt, 1))
+    r = force_reference(10.0, N, dt, 0.5)
+    for _ in range(2):  # the second design reuses what the first one lifted
+        ld = tuning.design_learning(
+            d.P, d.C, d.L, r, noise_std_n=0.05, uncertainty=tuning.stated_uncertainty(0.3)
+        )
+        out = ld.as_dict()
+        assert out["choice"]["describe"] == "zero-phase inverse of T, D 6 Hz, constant γ"
+        assert out["error_alone"]["describe"] == "L = 1/T, no D, γ decaying from update 3"
+        assert_allclose(out["error_alone"]["predicted_converged_n"], 0.9473130322575823, 1e-9)
+        for key, value in PAPER_CHOICE.items():
+            assert_allclose(out["choice"][key], value, rtol=1e-9, err_msg=key)
+        assert len(out["candidates"]) == 42
+        for i, pinned in PAPER_CANDIDATES.items():
+            c = out["candidates"][i]
+            got = [
+                c[k]
+                for k in (
+                    *list(PAPER_CHOICE)[:2],
+                    "predicted_converged_n",
+                    "noise_amplification",
+                    "predicted_feedforward_roughness_n",
+                    "predicted_command_roughness_ratio",
+                )
+            ]
+            assert_allclose(got, pinned, rtol=1e-9, err_msg=str(i))
+
+
+PTYPE_NORMS = [
+    30.31833124196237,
+    24.80302337800164,
+    22.442453279877583,
+    21.546440850289663,
+    21.365313941746745,
+]
+INPUT_NOISE_NORMS = [
+    30.38537066917621,
+    5.251197633479613,
+    2.9498707993309865,
+    2.6840357667387083,
+    2.5681084736228343,
+]
+INPUT_NOISE_ROUGHNESS = [
+    0.0,
+    4.480455171952974,
+    4.942848861224468,
+    4.051583840772685,
+    3.643487808416637,
+]
+
+
+def test_prediction_of_other_laws_and_input_noise_as_before():
+    """The laws that are not the paper's are lifted at every update, and the servo's input
+    noise still enters the covariance (numbers of main, before the prediction kept its
+    lifted matrices)."""
+    d = paper_design()
+    r = force_reference(10.0, N, d.dt)
+    true = convergence.closed_loop(d.P, d.C, 0.8)
+    p = convergence.predict(ilc.PTypeLaw(0.5, 1), true, r, 4, 0.05)
+    assert_allclose(p.error_norms, PTYPE_NORMS, rtol=1e-9)
+    law = ilc.LearningLaw(d.L, ilc.lowpass(3.0, 2, d.dt), 1.0, decay_from=2)
+    ps = lti.make_tf(*youla.closed_loop_maps(d.P, d.C)["PS"], d.dt)
+    q = convergence.predict(law, true, r, 4, 0.05, input_noise=([ps], 0.1))
+    assert_allclose(q.error_norms, INPUT_NOISE_NORMS, rtol=1e-9)
+    assert_allclose(q.feedforward_roughness, INPUT_NOISE_ROUGHNESS, rtol=1e-9)

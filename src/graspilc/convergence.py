@@ -14,7 +14,8 @@ iteration. :func:`closed_loop` builds the true loop ``g P C / (1 + g P C)`` they
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -410,55 +411,157 @@ def predict(
         )
     q_maps, q_std = input_noise if input_noise is not None else ([], 0.0)
     loops = [true_loop] if isinstance(true_loop, control.TransferFunction) else list(true_loop)
-    eye = np.eye(n)
-    lifts: dict[Any, tuple[Array, Array]] = {}
-    updates = []
-    for j in range(iterations):  # A_j, G_j; a LearningLaw's depend on j only through γ_j
-        key = law.gain_at(j) if isinstance(law, LearningLaw) else j
-        if key not in lifts:
-            lifts[key] = (
-                law.update(eye, np.zeros((n, n)), j).T,
-                law.update(np.zeros((n, n)), eye, j).T,
-            )
-        updates.append(lifts[key])
+    eye, zeros = np.eye(n), np.zeros((n, n))
+    updates = _lifted_updates(law, iterations, n)
+    # E |A x|² = |A E x|² + <X, AᵀA> (X: covariance of x): each iteration needs X alone
+    Dl = np.diff(eye, axis=0)  # first differences, (N - 1) x N
+    gram_d = Dl.T @ Dl
+    noisy = noise_std_n > 0 or q_std > 0
     out = []
     for i, loop in enumerate(loops):
-        Tl = lti.lifted(loop, n)
+        loop_key = ("loop", _coefficients(loop), n)
+        Tl, gram_t = _kept(loop_key, _lifted_gram, loop, n)
         W = eye - Tl
-        V = lti.lifted(q_maps[i], n) if q_std > 0 else np.zeros((n, n))
+        V = None
+        if q_std > 0:
+            qm = q_maps[i]
+            V = _kept(("input", _coefficients(qm), n), lti.lifted, qm, n)
         e0 = r - Tl @ r if initial_error is None else np.asarray(initial_error, dtype=float)
         mean = np.zeros(n)
         X = np.zeros((n, n))
-        var_w = noise_std_n**2 * float(np.sum(W * W)) + q_std**2 * float(np.sum(V * V))
-        noisy = noise_std_n > 0 or q_std > 0
+        var_w = noise_std_n**2 * float(np.sum(W * W))
+        if V is not None:
+            var_w += q_std**2 * float(np.sum(V * V))
         rms = np.empty(iterations + 1)
         free = np.empty(iterations + 1)
         rough_f = np.empty(iterations + 1)
         rough_u = np.full(iterations + 1, np.nan)
-        Dl = np.diff(eye, axis=0)  # first differences, (N - 1) x N
-        DU = Dl @ lti.lifted(command_maps[i], n) if command_maps is not None else None
+        DU: Array | None = None
+        gram_u = zeros
+        if command_maps is not None:
+            cs = command_maps[i]
+            DU, gram_u = _kept(("command", _coefficients(cs), n), _lifted_gram, cs, n, Dl)
+        trial = noise_std_n**2 * float(np.sum(DU * DU)) if DU is not None else 0.0
         for j in range(iterations + 1):
             em = e0 - Tl @ mean
             free[j] = float(np.linalg.norm(em))
-            spread = float(np.sum((Tl @ X) * Tl)) if noisy else 0.0
+            spread = float(np.vdot(X, gram_t)) if noisy else 0.0
             rms[j] = math.sqrt(max(em @ em + spread + var_w, 0.0))
-            rough_f[j] = _rms_of(Dl, mean, X, n)
+            rough_f[j] = _rms_of(np.diff(mean), X, gram_d, n)
             if DU is not None:
-                trial = noise_std_n**2 * float(np.sum(DU * DU))
-                rough_u[j] = math.sqrt(_rms_of(DU, r + mean, X, n) ** 2 + trial / (n - 1))
+                rough_u[j] = math.sqrt(
+                    _rms_of(DU @ (r + mean), X, gram_u, n) ** 2 + trial / (n - 1)
+                )
             if j == iterations:
                 break
-            A, G = updates[j]
-            M = A - G @ Tl
+            update_key, A, G = updates[j]
+            M, BB = _kept_step(update_key, loop_key, A, G, Tl, W)
             mean = M @ mean + G @ e0
-            if noisy:
-                B, Bq = G @ W, G @ V
-                X = M @ X @ M.T + noise_std_n**2 * (B @ B.T) + q_std**2 * (Bq @ Bq.T)
+            if noisy:  # X_0 = 0: X_1 is the noise alone
+                X = noise_std_n**2 * BB if j == 0 else M @ X @ M.T + noise_std_n**2 * BB
+                if V is not None:
+                    Bq = G @ V
+                    X = X + q_std**2 * (Bq @ Bq.T)
         out.append(Prediction(rms, free, float(noise_std_n), rough_f, rough_u))
     return out[0] if isinstance(true_loop, control.TransferFunction) else out
 
 
-def _rms_of(A: Array, mean: Array, X: Array, n: int) -> float:
-    """``sqrt(E |A x|² / (N - 1))`` for x of mean ``mean`` and covariance X."""
-    am = A @ mean
-    return math.sqrt(max(float(am @ am + np.sum((A @ X) * A)), 0.0) / max(n - 1, 1))
+def _lifted_updates(
+    law: Law, iterations: int, n: int
+) -> list[tuple[tuple[Any, ...] | None, Array, Array]]:
+    """``(key, A_j, G_j)`` of updates 0..iterations-1, lifted from ``law.update`` itself.
+
+    A LearningLaw's depend on j only through γ_j, and its feedforward part A (γ_j times
+    a zero error added) not even on that: each distinct one is lifted once, and kept
+    under its key (L, D, γ_j, N) for the next law with the same (a learning design
+    predicts three gain schedules of every D). Other laws have no key.
+    """
+    eye, zeros = np.eye(n), np.zeros((n, n))
+    if type(law) is not LearningLaw:  # a subclass may update differently
+        return [
+            (None, law.update(eye, zeros, j).T, law.update(zeros, eye, j).T)
+            for j in range(iterations)
+        ]
+    filters = (_coefficients(law.L), None if law.D is None else _coefficients(law.D))
+    base: tuple[Any, ...] = ("learning law", *filters, law.zero_phase, n)
+    A = _kept((*base, "A"), _lifted_update, law, eye, zeros, 0)
+    out: list[tuple[tuple[Any, ...] | None, Array, Array]] = []
+    for j in range(iterations):
+        key: tuple[Any, ...] = (*base, "G", law.gain_at(j))
+        out.append((key, A, _kept(key, _lifted_update, law, zeros, eye, j)))
+    return out
+
+
+def _lifted_update(law: Law, feedforward: Array, error: Array, iteration: int) -> Array:
+    return law.update(feedforward, error, iteration).T
+
+
+def _kept_step(
+    update_key: tuple[Any, ...] | None,
+    loop_key: tuple[Any, ...],
+    A: Array,
+    G: Array,
+    Tl: Array,
+    W: Array,
+) -> tuple[Array, Array]:
+    """``M = A - G T`` and ``B Bᵀ`` (``B = G W``: how the noise enters) of one update."""
+
+    def step() -> tuple[Array, Array]:
+        B = G @ W
+        return A - G @ Tl, B @ B.T
+
+    return step() if update_key is None else _kept((update_key, loop_key), step)
+
+
+def _coefficients(G: control.TransferFunction) -> tuple[bytes, bytes, float]:
+    num, den, dt = lti.parts(G)
+    return num.tobytes(), den.tobytes(), dt
+
+
+def _lifted_gram(
+    G: control.TransferFunction, n: int, rows: Array | None = None
+) -> tuple[Array, Array]:
+    """G lifted over n samples (times ``rows`` from the left) and its Gram matrix ``AᵀA``."""
+    A = lti.lifted(G, n) if rows is None else rows @ lti.lifted(G, n)
+    return A, A.T @ A
+
+
+_KEPT: dict[tuple[Any, ...], tuple[Array, ...]] = {}
+_KEPT_BYTES = 16 * 2**20
+"""Most memory the lifted matrices kept between predictions take (bytes)."""
+_KEPT_LOCK = threading.Lock()
+_kept_bytes = 0
+
+
+def _kept(key: tuple[Any, ...], compute: Callable[..., Any], *args: Any) -> Any:
+    """``compute(*args)`` (an array or a tuple of arrays), once per key; read-only.
+
+    What a prediction lifts depends only on coefficients, trial length and gain (the key),
+    and a learning design predicts many laws on the same few loops; the least recently
+    used are forgotten past :data:`_KEPT_BYTES`.
+    """
+    with _KEPT_LOCK:
+        kept = _KEPT.pop(key, None)
+        if kept is not None:  # the most recently used last: forgotten last
+            _KEPT[key] = kept
+    if kept is not None:
+        return kept if len(kept) > 1 else kept[0]
+    value = compute(*args)
+    arrays = value if isinstance(value, tuple) else (value,)
+    for a in arrays:
+        a.flags.writeable = False
+    size = sum(a.nbytes for a in arrays)
+    global _kept_bytes
+    with _KEPT_LOCK:
+        if key not in _KEPT and size <= _KEPT_BYTES:
+            while _KEPT and _kept_bytes + size > _KEPT_BYTES:
+                _kept_bytes -= sum(a.nbytes for a in _KEPT.pop(next(iter(_KEPT))))
+            _KEPT[key] = arrays
+            _kept_bytes += size
+    return value
+
+
+def _rms_of(mean_of_ax: Array, X: Array, gram: Array, n: int) -> float:
+    """``sqrt(E |A x|² / (N - 1))`` from ``A E x``, the covariance X of x and ``AᵀA``."""
+    total = float(mean_of_ax @ mean_of_ax) + float(np.vdot(X, gram))
+    return math.sqrt(max(total, 0.0) / max(n - 1, 1))

@@ -374,20 +374,38 @@ def command_map(
     return lti.make_tf(num, den, float(P.dt))
 
 
+def _schedules(
+    L: control.TransferFunction,
+    inverse: str,
+    cutoff_hz: float | None,
+    decays: Sequence[int | None],
+    gain: float,
+    order: int,
+) -> list[ilc.LearningLaw]:
+    """:func:`learning_law` for each gain schedule, the filters built once."""
+    first = learning_law(L, inverse, cutoff_hz, decays[0], gain, order)
+    return [first] + [ilc.LearningLaw(first.L, first.D, gain, decay_from=m) for m in decays[1:]]
+
+
+def _robust_bound(
+    law: ilc.LearningLaw, robust_loops: Sequence[control.TransferFunction], omega: Array
+) -> float:
+    """The worst monotone-convergence bound ``sup_ω |D_eff (1 - γ L T_i)|`` of the set."""
+    return max(float(np.max(np.abs(law.frequency_map(T, omega)))) for T in robust_loops)
+
+
 def _evaluate(
     law: ilc.LearningLaw,
     cutoff_hz: float | None,
+    bound: float,
     loops: Sequence[control.TransferFunction],
-    robust_loops: Sequence[control.TransferFunction],
     reference: Array,
     iterations: int,
     noise_std_n: float,
     converged_from: int,
-    omega: Array,
     inverse: str,
     command_maps: Sequence[control.TransferFunction],
 ) -> Candidate:
-    bound = max(float(np.max(np.abs(law.frequency_map(T, omega)))) for T in robust_loops)
     preds = predict(law, list(loops), reference, iterations, noise_std_n, command_maps=command_maps)
     assert isinstance(preds, list)
     conv = [p.converged_n(converged_from) for p in preds]
@@ -489,21 +507,13 @@ def design_learning(
     cands = []
     for inv in inverse_options:
         for c in cut_options:
-            for m in decay_options:
-                law = learning_law(L, inv, c, m, gain, order)
+            # the schedules of one D share its bound (γ_j is not in it) and lifted updates
+            laws = _schedules(L, inv, c, decay_options, gain, order)
+            bound = _robust_bound(laws[0], robust, omega)
+            for law in laws:
                 cands.append(
                     _evaluate(
-                        law,
-                        c,
-                        loops,
-                        robust,
-                        r,
-                        iterations,
-                        noise_std_n,
-                        converged_from,
-                        omega,
-                        inv,
-                        maps,
+                        law, c, bound, loops, r, iterations, noise_std_n, converged_from, inv, maps
                     )
                 )
     good = [c for c in cands if c.acceptable]
