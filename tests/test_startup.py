@@ -65,13 +65,15 @@ def test_version_and_help_import_nothing_heavy(args: list[str], shown: str) -> N
     assert sorted(packages & set(HEAVY)) == []
 
 
-def test_version_imports_no_pydantic() -> None:
-    # Typer builds a pydantic adapter for the first option value it parses; --version
-    # exits before that. (A subcommand's --help goes through the root's --help flag,
-    # whose absent value typer 0.29 validates with pydantic: not ours to avoid.)
-    out, packages = _imported(_CLI.format(args=["--version"]))
-    assert out.startswith("graspilc ")
-    assert "pydantic" not in packages
+@pytest.mark.parametrize(
+    "args", [["--version"], ["run", "--help"], ["runs", "list", "--help"], ["hand", "--help"]]
+)
+def test_version_and_help_import_no_pydantic(args: list[str]) -> None:
+    # Typer checks an option's value with a pydantic adapter (80 ms to import); a flag
+    # that is False rather than absent (None) it does not check
+    out, packages = _imported(_CLI.format(args=args))
+    assert out.strip()
+    assert "typer" in packages and "pydantic" not in packages
 
 
 def test_import_graspilc_is_cheap() -> None:

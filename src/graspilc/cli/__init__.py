@@ -29,7 +29,13 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     help=__doc__,
-    context_settings={"help_option_names": ["-h", "--help"]},
+    # --help is False, not None, where it was not given (here and on the groups): Typer
+    # checks an absent flag with a pydantic adapter, 80 ms to import, so a subcommand's
+    # --help would load pydantic; a command that parses a value still does
+    context_settings={
+        "help_option_names": ["-h", "--help"],
+        "default_map": {"help": False, "hand": {"help": False}, "runs": {"help": False}},
+    },
 )
 
 
