@@ -106,6 +106,7 @@ __all__ = ["__version__", *_EXPORTS]
 
 def __getattr__(name: str) -> Any:
     """Import a public name or a submodule on first use (PEP 562)."""
+    value: Any
     if name == "__version__":
         value = _installed_version()
     elif name in _EXPORTS:
