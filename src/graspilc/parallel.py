@@ -207,13 +207,20 @@ def _cluster(address: str) -> Iterator[Pool]:
         ) from None
     # A lost scheduler is the campaign's error to report (interrupted, with the resume
     # line); the client's tracebacks of its reconnection attempts are not the user's.
-    logger = logging.getLogger("distributed")
-    level = logger.level
-    logger.setLevel(logging.CRITICAL)
+    # Every distributed logger is silenced, not only the parent: Dask's configuration
+    # gives some of them (distributed.client) a level of their own.
+    loggers = [
+        logging.getLogger(name)
+        for name in list(logging.root.manager.loggerDict)
+        if name == "distributed" or name.startswith("distributed.")
+    ]
+    was_disabled = [logger.disabled for logger in loggers]
+    for logger in loggers:
+        logger.disabled = True
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:
-        logger.setLevel(level)
+        _restore(loggers, was_disabled)
         raise ConfigError(
             f"cannot reach a Dask scheduler at {address!r} ({exc}); start one with "
             "`dask scheduler`, workers with `dask worker ADDRESS`, and pass the address "
@@ -248,4 +255,9 @@ def _cluster(address: str) -> Iterator[Pool]:
             executor.shutdown(wait=False)
     finally:
         client.close()
-        logger.setLevel(level)
+        _restore(loggers, was_disabled)
+
+
+def _restore(loggers: list[logging.Logger], disabled: list[bool]) -> None:
+    for logger, was in zip(loggers, disabled, strict=True):
+        logger.disabled = was
