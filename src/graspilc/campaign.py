@@ -419,16 +419,24 @@ MEASURED_OVER_PREDICTED = 1.5
 the user is warned: the prediction assumes a linear hand with the identified noise."""
 
 
+WARM_RISE = 1.2
+"""A warm-started run may end this much above its first grasp (which was already learned,
+so it is near the noise) before the user is warned."""
+
+
 def learning_warnings(
-    iterations: Sequence[Mapping[str, Any]], learning: Mapping[str, Any] | None
+    iterations: Sequence[Mapping[str, Any]],
+    learning: Mapping[str, Any] | None,
+    warm: bool = False,
 ) -> list[str]:
     """What the user must hear about one finger's learning: an unacceptable design, the
-    error ending above iteration 0, or a converged error above the design's prediction."""
+    error ending above iteration 0 (by :data:`WARM_RISE` after a warm start), or a
+    converged error above the design's prediction."""
     out = []
     if learning is not None and learning.get("warning"):
         out.append(str(learning["warning"]))
     means = [float(it["error_norm_mean"]) for it in iterations if it["runs"]]
-    if len(means) > 1 and means[-1] > means[0]:
+    if len(means) > 1 and means[-1] > (WARM_RISE if warm else 1.0) * means[0]:
         out.append(
             f"the error ends above iteration 0 ({means[-1]:.3g} N vs {means[0]:.3g} N): "
             "learning made it worse; lower --gain or give a --cutoff-hz"
@@ -503,7 +511,11 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             entry["delay_samples"] = None if m is None else plant_delay(m)
             d = store.design(cid, name, f)
             entry["learning"] = None if d is None else d.checks.get("learning")
-            entry["warnings"] = learning_warnings(entry["iterations"], entry["learning"])
+            entry["warm_start"] = None if d is None else d.checks.get("warm_start")
+            warm = bool(entry["warm_start"] and entry["warm_start"]["used"])
+            entry["warnings"] = learning_warnings(entry["iterations"], entry["learning"], warm)
+            if entry["warm_start"] and not warm:
+                entry["warnings"].append("cold start: " + entry["warm_start"]["why"])
             entry["warnings"] += grasp_causes(store, cid, name, f, entry["iterations"])
             converged = converged_error(
                 {it["index"]: it["error_norm_mean"] for it in entry["iterations"] if it["runs"]}

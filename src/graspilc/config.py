@@ -31,6 +31,8 @@ __all__ = [
     "LawName",
     "DEFAULT_OBJECTS",
     "MAX_SEED",
+    "WarmEntry",
+    "WarmStart",
     "CampaignConfig",
     "make_config",
     "load_config",
@@ -41,6 +43,44 @@ LawName = Literal["paper", "p-type", "norm-optimal", "none"]
 DEFAULT_OBJECTS = ("spool", "ball", "dowel")
 MAX_SEED = 2**63 - 1
 """Largest seed: SQLite stores it as a signed 64-bit integer."""
+
+
+class WarmEntry(BaseModel):
+    """A learned feedforward a campaign may start from: what it was learned on, and where.
+
+    Taken from a stored grasp (:mod:`graspilc.library`); the campaign carries it to its own
+    reference and object through its own identified model (:mod:`graspilc.carryover`).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    object: str
+    finger: str
+    source: str = Field(description="provenance: store, campaign, run and iteration")
+    backend: Backend
+    dt: float = Field(gt=0, le=1, description="sample period of the grasp (s)")
+    reference: list[float] = Field(min_length=10, max_length=2000, description="N")
+    feedforward: list[float] = Field(min_length=10, max_length=2000, description="N")
+    error_norm: float = Field(ge=0, description="||e|| of the grasp that applied it (N)")
+    plant_num: list[float] = Field(min_length=1, max_length=20)
+    plant_den: list[float] = Field(min_length=2, max_length=21)
+
+    @model_validator(mode="after")
+    def _same_length(self) -> WarmEntry:
+        if len(self.reference) != len(self.feedforward):
+            raise ValueError(
+                f"reference and feedforward of one grasp, found {len(self.reference)} and "
+                f"{len(self.feedforward)} samples"
+            )
+        return self
+
+
+class WarmStart(BaseModel):
+    """Where a campaign's runs start: these entries' feedforward instead of zero."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    entries: list[WarmEntry] = Field(min_length=1, max_length=1000)
 
 
 class CampaignConfig(BaseModel):
@@ -120,6 +160,9 @@ class CampaignConfig(BaseModel):
     baud: int = Field(115200, gt=0, le=4_000_000)
     hand: HandParameters | None = Field(
         None, description="the simulated hand's deviations from its nominal model"
+    )
+    warm_start: WarmStart | None = Field(
+        None, description="learned feedforwards the runs start from (graspilc run --warm-start)"
     )
 
     @field_validator("fingers")

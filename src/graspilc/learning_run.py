@@ -1,4 +1,4 @@
-"""One learning run: K+1 grasps of one object from zero feedforward, each stored.
+"""One learning run: K+1 grasps of one object from zero (or a warm start's) feedforward.
 
 Every grasp drives the fingers of an :class:`~graspilc.planning.ObjectPlan` with their
 controllers and the current feedforward (:func:`graspilc.loop.run_trial`, seeded by
@@ -48,13 +48,17 @@ def learn(
     states: Sequence[RunState | None],
     sink: Sink,
 ) -> None:
-    """One learning run of K+1 grasps from zero feedforward, continued where it stopped.
+    """One learning run of K+1 grasps from the plan's first feedforward (zero, or a warm
+    start's), continued where it stopped.
 
     ``states`` holds each finger's stored run state (all None for a new run); every grasp,
     skip and stop goes to ``sink``.
     """
     plans, k_last = plan.plans, config.iterations
     uf = np.zeros((len(plans), config.samples))
+    for i, p in enumerate(plans):
+        if p.warm is not None:
+            uf[i] = p.warm
     growth = float("inf") if config.divergence_growth is None else config.divergence_growth
     guards = [divergence.DivergenceGuard(growth=growth) for _ in plans]
     norms: list[list[float]] = [[] for _ in plans]

@@ -21,7 +21,7 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import ilc, loop, sysid, tuning, youla
+from graspilc import carryover, ilc, loop, sysid, tuning, youla
 from graspilc.config import CampaignConfig
 from graspilc.errors import DesignError, HandError, IdentificationError
 from graspilc.hands.base import FINGERS, Hand
@@ -49,6 +49,7 @@ __all__ = [
     "constrained",
     "plant_delay",
     "design_finger",
+    "warm_feedforward",
     "ObjectPlan",
     "plan_object",
     "StoredInputs",
@@ -332,6 +333,8 @@ class FingerPlan:
     law: ilc.Law
     pregrasp_deg: float
     """Where the finger waits before closing slowly (degrees); NaN: from open."""
+    warm: Array | None = None
+    """Feedforward of every run's first grasp (N); None: zero (a cold start)."""
 
 
 def plant_delay(m: ModelRecord) -> int:
@@ -364,6 +367,61 @@ def design_finger(
         return youla.design(make_tf(m.num, m.den, m.dt), T, invert=config.law == "paper")
     except DesignError as exc:
         return f"{obj}, {finger}: {model} (simulation fit {fit:.0f} %) gives no design: {exc}"
+
+
+def warm_feedforward(
+    config: CampaignConfig,
+    obj: str,
+    finger: str,
+    m: ModelRecord,
+    d: youla.Design,
+    law: ilc.Law,
+    reference: Array,
+) -> tuple[Array | None, dict[str, Any]]:
+    """The first grasp's feedforward from ``config.warm_start``, and what was done.
+
+    The entry of this finger on this object nearest in force, else the entry on the
+    object whose identified model is nearest this one's (:func:`carryover.plant_distance`),
+    carried to this reference through this design's loop (:func:`carryover.carried`).
+    It is used only if the design's loop predicts a first grasp better than from zero;
+    the returned record says which entry, the predictions, and why not where not.
+    """
+    if config.warm_start is None:
+        return None, {}
+    mine = [e for e in config.warm_start.entries if e.finger == finger and e.dt == m.dt]
+    if not mine:
+        return None, {
+            "used": False,
+            "why": f"no entry for the {finger} at a sample period of {m.dt} s",
+        }
+    P = make_tf(m.num, m.den, m.dt)
+    same = [e for e in mine if e.object == obj]
+    if same:
+        entry = min(same, key=lambda e: abs(e.reference[-1] - reference[-1]))
+    else:
+        entry = min(
+            mine,
+            key=lambda e: carryover.plant_distance(make_tf(e.plant_num, e.plant_den, e.dt), P),
+        )
+    uf = carryover.carried(law, d.T, entry.feedforward, entry.reference, reference)
+    cold = carryover.predicted_error_n(d.T, reference, np.zeros_like(reference))
+    warm = carryover.predicted_error_n(d.T, reference, uf)
+    record: dict[str, Any] = {
+        "source": entry.source,
+        "object": entry.object,
+        "force_n": [entry.reference[-1], float(reference[-1])],
+        "plant_distance": carryover.plant_distance(
+            make_tf(entry.plant_num, entry.plant_den, entry.dt), P
+        ),
+        "predicted_first_error_n": {"cold": cold, "warm": warm},
+    }
+    if not warm < cold:
+        why = (
+            f"not used: this design's model predicts a first grasp of {warm:.3g} N from it, "
+            f"against {cold:.3g} N from zero"
+        )
+        return None, record | {"used": False, "why": why}
+    return uf, record | {"used": True}
 
 
 @dataclass(frozen=True)
@@ -437,8 +495,11 @@ def plan_object(
             config.contact_threshold_n,
         )
         learning = learning_design(config, models[f], d, r_f)
+        law = make_law(config, d.L, d.T, learning)
+        warm, carry = warm_feedforward(config, obj, f, models[f], d, law, r_f)
         if not designed[f]:
             checks = d.as_dict()["checks"] | ({} if learning is None else {"learning": learning})
+            checks |= {"warm_start": carry} if carry else {}
             sink.save_design(
                 obj,
                 f,
@@ -453,10 +514,9 @@ def plan_object(
             )
         contact = models[f].contact_deg
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
-        law = make_law(config, d.L, d.T, learning)
         if config.constrained:
             law = constrained(law, d, r_f, hand, contact)
-        plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp))
+        plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp, warm))
     r = np.array(
         [
             loop.force_reference(

@@ -29,6 +29,23 @@ OBJECT_NAMES = "spool, ball, dowel"
 FINGER_NAMES = "thumb, index, middle, ring, little"
 
 
+def with_warm_start(cfg: Any, source: str, store_path: str) -> Any:
+    """The configuration with the warm start's entries (read from a store read-only)."""
+    from pathlib import Path
+
+    from graspilc.config import make_config
+    from graspilc.library import warm_start
+    from graspilc.store import Store
+
+    if source != "library" and not source.isdigit():
+        fail(f"--warm-start takes a campaign ID or 'library', found {source!r}")
+    if not Path(store_path).is_file():
+        fail(f"--warm-start reads {store_path}, which is no store file: give --warm-store")
+    with Store(store_path, readonly=True) as ro:
+        ws = warm_start(ro, cfg, None if source == "library" else int(source))
+    return make_config(cfg.model_dump() | {"warm_start": ws.model_dump()}, "--warm-start")
+
+
 def run(
     backend: str | None = typer.Option(None, help="mujoco (default), lti or serial."),
     object_: list[str] | None = typer.Option(
@@ -83,6 +100,15 @@ def run(
     config: str | None = typer.Option(None, help="TOML file whose fields mirror these options."),
     store: str | None = typer.Option(None, "--store", help="Experiment store (graspilc.sqlite)."),
     resume_id: int | None = typer.Option(None, "--resume", help="Continue a stored campaign."),
+    warm_start: str | None = typer.Option(
+        None,
+        "--warm-start",
+        help="Start every run from learned feedforward: a campaign ID, or 'library' (the "
+        "best of every campaign in --warm-store); carried to this force and object.",
+    ),
+    warm_store: str | None = typer.Option(
+        None, "--warm-store", help="Store --warm-start reads (default: --store)."
+    ),
     workers: int | None = typer.Option(None, "--workers", help=WORKERS_HELP),
     scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
@@ -155,7 +181,7 @@ def run(
 
     def job() -> dict[str, Any]:
         if resume_id is not None:
-            if set(overrides) - {"iterations", "port"} or config:
+            if set(overrides) - {"iterations", "port"} or config or warm_start or warm_store:
                 fail(
                     "--resume continues a campaign with its stored configuration; "
                     "give no other campaign option (only --iterations, to learn on, "
@@ -191,6 +217,10 @@ def run(
         if learning_gain is not None:  # --gain is the gain of whichever law is chosen
             key = "ptype_gain" if cfg.law == "p-type" else "gain"
             cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
+        if warm_store is not None and warm_start is None:
+            fail("--warm-store names the store --warm-start reads: give --warm-start too")
+        if warm_start is not None:
+            cfg = with_warm_start(cfg, warm_start, warm_store or path)
         campaign.check(cfg)  # before the store is opened: a refusal writes nothing
         if cfg.backend == "serial":
             serial_port.append(str(cfg.port))

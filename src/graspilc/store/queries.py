@@ -283,17 +283,19 @@ class StoreQueries:
 
     # --- iterations -----------------------------------------------------------------
 
-    def _iter_iterations(self, campaign_id: int) -> Iterator[Iteration]:
-        """Yield a campaign's iterations one at a time, in run order."""
+    def _iter_iterations(
+        self, campaign_id: int, where: str = "", params: tuple[Any, ...] = ()
+    ) -> Iterator[Iteration]:
+        """Yield a campaign's iterations (those ``where`` adds a condition for) in run order."""
         self._require_campaign(campaign_id)
         rows = self._conn.execute(
             "SELECT object, finger, run, iteration, status, note, saved, n_samples, "
             + ", ".join(ARRAY_FIELDS)
-            + " FROM iterations WHERE campaign_id = ? "
+            + f" FROM iterations WHERE campaign_id = ? {where} "
             "ORDER BY (SELECT rowid FROM runs r WHERE r.campaign_id = iterations.campaign_id "
             "AND r.object = iterations.object AND r.finger = iterations.finger "
             "AND r.run = iterations.run), iteration",
-            (campaign_id,),
+            (campaign_id, *params),
         )
         for obj, finger, run, iteration, status, note, saved, n, *blobs in rows:
             if not (0 <= run <= MAX_STORED_INDEX and 0 <= iteration <= MAX_STORED_INDEX):
@@ -306,6 +308,27 @@ class StoreQueries:
             yield Iteration(
                 obj, finger, run, iteration, **arrays, status=status, note=note, saved=saved
             )
+
+    def best_grasp(self, campaign_id: int, object: str, finger: str) -> Iteration | None:
+        """The ``ok`` grasp of an object and finger with the smallest error norm, or None.
+
+        Its feedforward is what the grasp library keeps: validated by the grasp that
+        applied it. Ties go to the earliest run and iteration.
+        """
+        self._require_campaign(campaign_id)
+        row = self._conn.execute(
+            "SELECT run, iteration FROM iterations WHERE campaign_id = ? AND object = ? "
+            "AND finger = ? AND status = 'ok' AND error_norm IS NOT NULL "
+            "ORDER BY error_norm, run, iteration LIMIT 1",
+            (campaign_id, object, finger),
+        ).fetchone()
+        if row is None:
+            return None
+        for it in self._iter_iterations(campaign_id, "AND object = ? AND finger = ? "
+                                        "AND run = ? AND iteration = ?",
+                                        (object, finger, *row)):  # fmt: skip
+            return it
+        return None
 
     def iterations(self, campaign_id: int) -> Grouped:
         """Return every iteration of a campaign, grouped.
