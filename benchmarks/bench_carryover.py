@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import tempfile
 import time
@@ -30,6 +29,7 @@ from typing import Any
 from graspilc import campaign, library
 from graspilc.config import CampaignConfig, WarmEntry, WarmStart
 from graspilc.floor import campaign_floor
+from graspilc.hands.parameters import HandParameters
 from graspilc.objects import force_reference
 from graspilc.parallel import open_pool
 from graspilc.store import Store
@@ -73,13 +73,27 @@ def main() -> None:
     parser.add_argument("--backend", default="mujoco", choices=["mujoco", "lti"])
     parser.add_argument("--runs", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--hand", default=None, help="the MuJoCo hand's parameters, JSON: '{\"servo_lag_s\": 0.09}'"
+    )
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    base = {"backend": args.backend, "runs": args.runs, "fingers": ["thumb"]}
-    out: dict[str, Any] = {"backend": args.backend, "runs": args.runs, "started": time.time()}
-    with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "c.sqlite") as store, open_pool(
-        args.workers
-    ) as pool:
+    base = {"backend": args.backend, "runs": args.runs, "fingers": ["thumb"], "seed": args.seed}
+    if args.hand:
+        base["hand"] = HandParameters(**json.loads(args.hand))
+    out: dict[str, Any] = {
+        "backend": args.backend,
+        "runs": args.runs,
+        "seed": args.seed,
+        "hand": args.hand,
+        "started": time.time(),
+    }
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        Store(Path(tmp) / "c.sqlite") as store,
+        open_pool(args.workers) as pool,
+    ):
 
         def go(obj: str, **extra: Any) -> dict[str, Any]:
             cfg = CampaignConfig(**(base | {"objects": [obj]} | extra))
@@ -109,9 +123,7 @@ def main() -> None:
             src_ws = library.warm_start(store, sources[src]["config"], sources[src]["campaign"])
             for dst in OBJECTS:
                 if dst != src:
-                    pairs[f"{src}->{dst}"] = go(dst, warm_start=src_ws) | {
-                        "cold": sources[dst]
-                    }
+                    pairs[f"{src}->{dst}"] = go(dst, warm_start=src_ws) | {"cold": sources[dst]}
         out["objects"] = pairs
     out["seconds"] = time.time() - out.pop("started")
     text = json.dumps(out, indent=1, default=lambda o: None)
@@ -122,7 +134,8 @@ def main() -> None:
 
 def markdown(out: dict[str, Any]) -> str:
     lines = [
-        f"backend {out['backend']}, {out['runs']} runs per campaign, {out['seconds']:.0f} s",
+        f"backend {out['backend']}, seed {out['seed']}, hand {out['hand'] or 'nominal'}, "
+        f"{out['runs']} runs per campaign, {out['seconds']:.0f} s",
         "",
         "| spool at | start | iteration 0, mean (min-max) | vs cold | converged | vs cold |",
         "|---|---|---|---|---|---|",

@@ -16,7 +16,20 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "graspilc"
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("graspilc", "errors", "objects", "seeds", "atomicfile", "readfile", "closing")),
-    ("maths", ("lti", "sysid", "youla", "ilc", "convergence", "divergence", "tuning", "paper")),
+    (
+        "maths",
+        (
+            "lti",
+            "sysid",
+            "youla",
+            "ilc",
+            "convergence",
+            "divergence",
+            "tuning",
+            "paper",
+            "carryover",
+        ),
+    ),
     ("hands", ("hands", "hands.*")),
     ("loop", ("loop", "calibrate", "deadband")),
     (
@@ -34,6 +47,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "store.*",
             "tolerance",
             "floor",
+            "library",
         ),
     ),
     (

@@ -9,13 +9,15 @@ store afterwards and a resume starts its runs from the same numbers.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from graspilc.config import CampaignConfig, WarmEntry, WarmStart
 from graspilc.errors import ConfigError
 from graspilc.store import Store
 
-__all__ = ["FORCE_STEP_N", "entries", "warm_start"]
+__all__ = ["FORCE_STEP_N", "entries", "held_force", "warm_start"]
 
 FORCE_STEP_N = 0.01
 """References whose held forces differ by less than this are the same force (N)."""
@@ -26,6 +28,7 @@ def entries(store: Store, campaign_id: int | None = None) -> list[WarmEntry]:
     finger and held force, the best over every campaign; sorted by those."""
     infos = [store.campaign(campaign_id)] if campaign_id is not None else store.campaigns()
     best: dict[tuple[str, str, str, int], WarmEntry] = {}
+    where = Path(store.path).resolve()
     for info in sorted(infos, key=lambda i: i.id):
         backend = str(info.config.get("backend", "mujoco"))
         pairs = dict.fromkeys((r.object, r.finger) for r in store.runs(info.id))
@@ -37,7 +40,7 @@ def entries(store: Store, campaign_id: int | None = None) -> list[WarmEntry]:
             entry = WarmEntry(
                 object=obj,
                 finger=finger,
-                source=f"{store.path} campaign {info.id}, run {it.run}, iteration {it.iteration}",
+                source=f"{where} campaign {info.id}, run {it.run}, iteration {it.iteration}",
                 backend=backend,  # type: ignore[arg-type]
                 dt=float(model.dt),
                 reference=[float(x) for x in it.reference],

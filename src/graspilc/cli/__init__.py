@@ -20,7 +20,7 @@ for _name, _value in ONE_THREAD.items():
 
 import typer  # noqa: E402
 
-from graspilc.cli import campaigns, design, figures, hand, identify, runs, study  # noqa: E402
+from graspilc.cli import campaigns, design, figures, hand, identify, library, runs, study  # noqa: E402
 from graspilc.cli.options import BoundedCommand  # noqa: E402
 
 __all__ = ["app"]
@@ -79,6 +79,10 @@ hand_app = typer.Typer(no_args_is_help=True, help="Talk to a real hand over a se
 app.add_typer(hand_app, name="hand")
 runs_app = typer.Typer(no_args_is_help=True, help="Inspect and export stored campaigns.")
 app.add_typer(runs_app, name="runs")
+library_app = typer.Typer(
+    no_args_is_help=True, help="The best learned feedforward per object, finger and force."
+)
+app.add_typer(library_app, name="library")
 
 # The command tree, in the order `graspilc --help` lists it; each command's module says
 # what it does (design: a plant model; campaigns: grasps; runs: the store; figures:
@@ -91,6 +95,9 @@ runs_app.command("list", cls=BoundedCommand)(runs.runs_list)
 runs_app.command("show", cls=BoundedCommand)(runs.runs_show)
 runs_app.command("delete", cls=BoundedCommand)(runs.runs_delete)
 runs_app.command("export", cls=BoundedCommand)(runs.runs_export)
+library_app.command("list", cls=BoundedCommand)(library.library_list)
+library_app.command("show", cls=BoundedCommand)(library.library_show)
+library_app.command("export", cls=BoundedCommand)(library.library_export)
 app.command(cls=BoundedCommand)(figures.view)
 app.command(cls=BoundedCommand)(figures.report)
 app.command("compare", cls=BoundedCommand)(figures.compare_campaigns)

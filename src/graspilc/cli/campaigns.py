@@ -29,7 +29,7 @@ OBJECT_NAMES = "spool, ball, dowel"
 FINGER_NAMES = "thumb, index, middle, ring, little"
 
 
-def with_warm_start(cfg: Any, source: str, store_path: str) -> Any:
+def with_warm_start(cfg: Any, source: str, store_path: Any) -> Any:
     """The configuration with the warm start's entries (read from a store read-only)."""
     from pathlib import Path
 

@@ -19,8 +19,9 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import ilc, planning
-from graspilc.config import CampaignConfig
+from graspilc.config import CampaignConfig, WarmEntry
 from graspilc.errors import DataError
+from graspilc.library import entries
 from graspilc.lti import make_tf
 from graspilc.store import Store
 from graspilc.store.records import (
@@ -84,6 +85,8 @@ class Report:
     figures: dict[tuple[str, str], list[FigureFile]] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     disagreements: list[str] = field(default_factory=list)
+    library: list[WarmEntry] = field(default_factory=list)
+    """What the store's grasp library keeps from this campaign (its best grasps)."""
 
 
 def _names(values: Iterable[Any]) -> list[str]:
@@ -127,7 +130,7 @@ def collect(store: Store, campaign_id: int) -> Report:
             "identified model, a design or a stored iteration, found none; run or resume "
             "the campaign first, or pick another id (`graspilc runs list`)"
         )
-    return Report(info, pairs, store.runs(campaign_id))
+    return Report(info, pairs, store.runs(campaign_id), library=entries(store, campaign_id))
 
 
 def format_ranges(values: Sequence[int]) -> str:

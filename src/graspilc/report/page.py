@@ -187,6 +187,16 @@ def _candidate_table(report: Report) -> str:
     )
 
 
+def _shown_config(config: dict[str, Any]) -> dict[str, Any]:
+    """The configuration as the page shows it: a warm start by its entries' sources."""
+    warm = config.get("warm_start")
+    if not isinstance(warm, dict):
+        return config
+    sources = [f"{e.get('object')}, {e.get('finger')}: {e.get('source')}" for e in
+               warm.get("entries", []) if isinstance(e, dict)]  # fmt: skip
+    return config | {"warm_start": "; ".join(sources) or "none"}
+
+
 def _cell(value: Any) -> Any:
     if value is None:
         return "none"
@@ -307,10 +317,22 @@ def _page(report: Report) -> str:
             ],
             "failed-table",
         ),
+        '<h2 id="library">What the grasp library keeps from this campaign</h2>',
+        "<p>Per object and finger, the stored grasp with the smallest error norm: its "
+        "feedforward is what <code>graspilc run --warm-start</code> begins from.</p>",
+        html_table(
+            ["object", "finger", "force (N)", "||e|| (N)", "from"],
+            [
+                [w.object, w.finger, w.reference[-1], w.error_norm, w.source]
+                for w in report.library
+            ],
+            "library-table",
+            numeric=[False, False, True, True, False],
+        ),
         '<h2 id="config">Configuration</h2>',
         html_table(
             ["field", "value"],
-            [[k, format_setting(v)] for k, v in flatten(info.config)],
+            [[k, format_setting(v)] for k, v in flatten(_shown_config(info.config))],
             "config-table",
             numeric=[False, False],
         ),
