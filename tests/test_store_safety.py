@@ -294,7 +294,44 @@ def test_ctrl_c_names_the_campaign_to_resume(tmp_path):
     wait_for_grasps(child, path, 2)
     child.send_signal(signal.SIGINT)
     _, err = child.communicate(timeout=60)
-    assert child.returncode == 130
+    assert child.returncode == 130, err
     assert f"continue with `graspilc run --resume 1 --store {path}`" in " ".join(err.split())
     with Store(path, readonly=True) as db:
         assert db.campaign(1).status == "interrupted" and db.holder(1) is None
+
+
+DROPPED_INTERRUPT = """
+import os, signal, sys, time
+from graspilc import progress
+grasp = progress.Tally.grasp
+class Finalizer:
+    def __del__(self):  # Python drops an exception raised here ("Exception ignored in")
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+def grasp_then_interrupt_inside_a_finalizer(self, *args):
+    grasp(self, *args)
+    if self.done == 2:
+        Finalizer()
+progress.Tally.grasp = grasp_then_interrupt_inside_a_finalizer
+from graspilc.cli import app
+app(sys.argv[1:], prog_name="graspilc")
+"""
+"""A campaign whose Ctrl+C arrives while Python runs a finalizer (as one of the worker
+pool's pipes may be), where the KeyboardInterrupt it raises is dropped."""
+
+
+def test_a_ctrl_c_python_drops_in_a_finalizer_still_stops_the_campaign(tmp_path):
+    path = tmp_path / "s.sqlite"
+    args = ["--backend", "lti", "--object", "spool", "--runs", "2", "--iterations", "10"]
+    done = subprocess.run(
+        [sys.executable, "-c", DROPPED_INTERRUPT, "run", *args, "--workers", "1",
+         "--store", str(path)],  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert "Exception ignored" in done.stderr  # the interrupt was dropped where it was raised
+    assert done.returncode == 130, done.stderr
+    assert f"continue with `graspilc run --resume 1 --store {path}`" in " ".join(done.stderr.split())
+    with Store(path, readonly=True) as db:
+        assert db.campaign(1).status == "interrupted" and len(db.done(1)) == 3

@@ -268,18 +268,39 @@ def _terminate_as_interrupt() -> Any:
     import threading
 
     def interrupt(signum: int, frame: Any) -> None:
+        _interrupts.append(signum)
         raise KeyboardInterrupt
 
     taken = {}
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGHUP):
-            if signal.getsignal(sig) == signal.SIG_DFL:
+        for sig, default in (
+            (signal.SIGTERM, signal.SIG_DFL),
+            (signal.SIGHUP, signal.SIG_DFL),
+            (signal.SIGINT, signal.default_int_handler),
+        ):
+            if signal.getsignal(sig) == default:
                 taken[sig] = signal.signal(sig, interrupt)
     try:
         yield
     finally:
         for sig, old in taken.items():
             signal.signal(sig, old)
+        _interrupts.clear()
+
+
+_interrupts: list[int] = []
+"""Signals received while a command ran: an interrupt raised inside a finalizer (a
+``__del__`` of the worker pool's pipes) is dropped by Python, and this remembers it."""
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt if a signal came that no ``except`` has seen yet.
+
+    Called where a long command can stop cleanly (after each stored grasp): an
+    interrupt Python dropped in a finalizer still stops the command there.
+    """
+    if _interrupts:
+        raise KeyboardInterrupt
 
 
 def _quiet_stdout() -> None:

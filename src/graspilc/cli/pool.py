@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from graspilc.cli.options import raise_if_interrupted
 from graspilc.cli.output import err_console, fail
 
 __all__ = ["SCHEDULER_HELP", "WORKERS_HELP", "check_pool_options", "grasp_progress", "pool_for"]
@@ -109,6 +110,7 @@ def grasp_progress(disable: bool) -> tuple[Any, Callable[[str, int, int, int, in
     tasks: list[TaskID] = []
 
     def tick(obj: str, run_index: int, iteration: int, done: int, total: int) -> None:
+        raise_if_interrupted()  # a Ctrl+C Python dropped in a finalizer stops here
         if not tasks:  # the bar appears with the first grasp, never before a refusal
             tasks.append(progress.add_task("", total=total))
         progress.update(
