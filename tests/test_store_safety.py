@@ -332,6 +332,7 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_still_stops_the_campaign(tmp_path)
     )
     assert "Exception ignored" in done.stderr  # the interrupt was dropped where it was raised
     assert done.returncode == 130, done.stderr
-    assert f"continue with `graspilc run --resume 1 --store {path}`" in " ".join(done.stderr.split())
+    hint = f"continue with `graspilc run --resume 1 --store {path}`"
+    assert hint in " ".join(done.stderr.split())
     with Store(path, readonly=True) as db:
         assert db.campaign(1).status == "interrupted" and len(db.done(1)) == 3
