@@ -117,6 +117,7 @@ COUNT_BOUNDS: dict[str, tuple[int, int]] = {
     "resume_id": (1, INT64_MAX),
     "seed": (0, INT64_MAX),
     "run": (0, 999),
+    "entry": (0, 100_000),
     "iteration": (0, 1000),
     "grasps": (2, 1000),
     "workers": (1, 256),
