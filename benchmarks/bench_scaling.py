@@ -198,7 +198,7 @@ def physics(config: CampaignConfig) -> dict[str, Any]:
     with (
         step_clock() as acc2,
         clocked(MujocoHand, "_read", parts),
-        clocked(campaign.loop, "run_trial", parts),
+        clocked(loop, "run_trial", parts),
         clocked(campaign, "plan_object", parts),
         clocked(Store, "save_iterations", parts),
     ):

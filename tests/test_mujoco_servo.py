@@ -59,3 +59,52 @@ def test_synchronised_frames_make_the_response_independent_of_when_the_grasp_sta
 def test_dither_is_checked():
     with pytest.raises(ConfigError, match="pulse dither of 0 to 2 degrees"):
         MujocoHand("spool", dither_deg=-0.1)
+
+
+def _one_step_at_a_time(hand: MujocoHand, frames: dict[int, np.ndarray]) -> None:
+    """The servo's period as the model defines it: one mj_step per substep, the controls
+    set before each (what MujocoHand._advance groups into runs of equal controls)."""
+    import mujoco
+
+    from graspilc.hands.servo import drive_fraction
+
+    m, d = hand.model, hand.data
+    frame_steps = 0.020 / m.opt.timestep
+    for k in range(hand.substeps):
+        pulse = frames.get(k)
+        if pulse is not None and hand.servo == "analog":
+            pot = np.degrees(d.qpos[hand._servo_qpos])
+            pot = pot + hand._pot_noise * hand.rng.standard_normal(hand.n_fingers)
+            drive = drive_fraction(pulse - pot, hand._deadband, hand._full_drive)
+            hand._drive, hand._on_steps = np.sign(drive), np.abs(drive) * frame_steps
+        elif pulse is not None:
+            moved = np.abs(pulse - hand._target) >= hand._deadband
+            hand._target = np.where(moved, pulse, hand._target)
+            d.ctrl[hand._ideal] = np.radians(hand._target)
+        if hand.servo == "analog":
+            d.ctrl[hand._motors] = hand._drive * np.clip(hand._on_steps, 0.0, 1.0)
+            hand._on_steps = hand._on_steps - 1.0
+        mujoco.mj_step(m, d)
+
+
+@pytest.mark.parametrize("servo", ["ideal", "analog"])
+def test_stepping_runs_of_equal_controls_at_once_changes_no_bit(servo, monkeypatch):
+    """Grasps of two fingers in contact, each period once grouped and once step by step."""
+    from graspilc import loop
+    from graspilc.hands.servo import SERVO_FRAME_S
+    from graspilc.lti import make_tf
+    from graspilc.youla import design, target_from_poles
+
+    assert SERVO_FRAME_S == 0.020
+    d = design(make_tf([0.7902, 0.6208], [1, -0.9748, 0.3442], 0.0568),
+               target_from_poles([-3.0, -3.0], 0.0568, 1))  # fmt: skip
+    r = np.array([loop.force_reference(10.0, 40, 0.0568)] * 2)
+    logs = []
+    for grouped in (True, False):
+        hand = MujocoHand("spool", seed=5, servo=servo)
+        if not grouped:
+            monkeypatch.setattr(hand, "_advance", lambda f, h=hand: _one_step_at_a_time(h, f))
+        log = loop.run_trial(hand, [0, 1], [d.C, d.C], r, None, seed=1)
+        logs.append((log.force_n, log.servo_deg, hand.data.qpos.copy(), hand.data.time))
+    for a, b in zip(*logs, strict=True):
+        assert np.array_equal(a, b)

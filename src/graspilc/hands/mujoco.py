@@ -366,7 +366,9 @@ class MujocoHand(Hand):
         """
         m, d = self.model, self.data
         frame_steps = SERVO_FRAME_S / m.opt.timestep
-        for k in range(self.substeps):
+        starts = sorted(k for k in frames if 0 <= k < self.substeps)
+        bounds = [0, *(k for k in starts if k > 0), self.substeps]
+        for k, end in zip(bounds, bounds[1:], strict=False):
             pulse = frames.get(k)
             if pulse is not None and self.servo == "analog":
                 pot = np.degrees(d.qpos[self._servo_qpos])
@@ -378,10 +380,19 @@ class MujocoHand(Hand):
                 moved = np.abs(pulse - self._target) >= self._deadband
                 self._target = np.where(moved, pulse, self._target)
                 d.ctrl[self._ideal] = np.radians(self._target)
-            if self.servo == "analog":
-                d.ctrl[self._motors] = self._drive * np.clip(self._on_steps, 0.0, 1.0)
-                self._on_steps -= 1.0
-            mujoco.mj_step(m, d)
+            if self.servo != "analog":  # the set point holds until the next frame
+                mujoco.mj_step(m, d, nstep=end - k)
+                continue
+            # The motor is on for the first on_steps steps of a frame (the last one in
+            # part) and off after: one mj_step call for each run of equal controls.
+            span = end - k
+            on = self._on_steps[:, None] - np.arange(span)
+            ctrl = self._drive[:, None] * np.clip(on, 0.0, 1.0)
+            changes = [0, *np.flatnonzero(np.any(np.diff(ctrl, axis=1) != 0, axis=0)) + 1, span]
+            for a, b in zip(changes, changes[1:], strict=False):
+                d.ctrl[self._motors] = ctrl[:, a]
+                mujoco.mj_step(m, d, nstep=b - a)
+            self._on_steps = self._on_steps - span
 
     def release(self) -> None:
         """Command every servo open and run one period so the fingers leave the object."""
