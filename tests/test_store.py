@@ -359,6 +359,7 @@ def test_every_query_of_a_read_only_store_changes_no_byte(
         "runs": lambda s: s.runs(cid),
         "iterations": lambda s: s.iterations(cid),
         "iteration_stats": lambda s: s.iteration_stats(cid),
+        "best_grasp": lambda s: s.best_grasp(cid, "ball", "thumb"),
         "study": lambda s: s.study(study),
         "studies": lambda s: s.studies(),
         "export": lambda s: s.export(cid, out),
@@ -375,6 +376,9 @@ def test_every_query_of_a_read_only_store_changes_no_byte(
     assert len(answers["done"]) == len(plan()) and answers["campaign"].status == "finished"
     assert [s.campaign_id for s in answers["studies"][0].samples] == [cid]
     assert len(out.read_text().splitlines()) == 1 + len(plan()) * N
+    best = answers["best_grasp"]
+    ball = [it for r in answers["iterations"][("ball", "thumb")].values() for it in r.values()]
+    assert best.error_norm == min(it.error_norm for it in ball if it.status == "ok")
 
 
 # --- export ----------------------------------------------------------------------------
