@@ -203,3 +203,21 @@ def test_the_command_line_lists_shows_exports_and_warm_starts(source, tmp_path):
         app, ["run", "--resume", "1", "--store", str(store), "--warm-start", "1"]
     )
     assert resumed.exit_code == 2 and "--resume continues a campaign" in resumed.output
+
+
+def test_compare_and_the_report_show_a_warm_start_by_its_source(source, tmp_path):
+    with Store(source, readonly=True) as db:
+        ws = library.warm_start(db, make_config(FIELDS), 1)
+    warm = tmp_path / "warm.sqlite"
+    start(warm, warm_start=ws, runs=1, iterations=1)
+    shown = f"spool, thumb: {ws.entries[0].source}"
+    compared = runner.invoke(app, ["compare", "1", f"{warm}:1", "--store", str(source), "--json"])
+    assert compared.exit_code == 0, compared.output
+    differing = json.loads(compared.output)["differing_settings"]
+    assert differing == {"warm_start": [None, shown], "runs": [2, 1], "iterations": [3, 1]}
+    out = tmp_path / "report"
+    reported = runner.invoke(app, ["report", "1", "--store", str(warm), "--out", str(out)])
+    assert reported.exit_code == 0, reported.output
+    page = (out / "index.html").read_text()
+    assert shown in page and "feedforward" not in page.split('id="config"')[1]
+    assert 'id="library"' in page

@@ -42,7 +42,7 @@ from graspilc.report.plotting import (
     save_figure,
     slug,
 )
-from graspilc.report.tables import CSS, flatten, format_setting, html_table
+from graspilc.report.tables import CSS, flatten, format_setting, html_table, shown_config
 from graspilc.store import DEFAULT_STORE_PATH, Store
 from graspilc.store.records import CampaignInfo, IterationStats
 
@@ -158,7 +158,7 @@ def _stat(s: IterationStats) -> dict[str, Any]:
 
 def _differing(infos: Sequence[CampaignInfo]) -> dict[str, list[Any]]:
     """Configuration fields (flattened, dotted) whose values are not all equal."""
-    flat = [dict(flatten(i.config)) for i in infos]
+    flat = [dict(flatten(shown_config(i.config))) for i in infos]
     keys = list(dict.fromkeys(k for f in flat for k in f))
     missing = object()
     out = {}

@@ -68,7 +68,14 @@ from graspilc.report.learning_figures import (
     force_time_figure,
 )
 from graspilc.report.plotting import STYLE, Sidecar, save_figure, slug
-from graspilc.report.tables import CSS, flatten, format_number, format_setting, html_table
+from graspilc.report.tables import (
+    CSS,
+    flatten,
+    format_number,
+    format_setting,
+    html_table,
+    shown_config,
+)
 from graspilc.store import Store
 
 __all__ = ["FIGURE_KINDS", "FIGURE_MAKERS", "write_report"]
@@ -185,16 +192,6 @@ def _candidate_table(report: Report) -> str:
         [[_cell(r.get(c)) for c in columns] for r in rows],
         "candidate-table",
     )
-
-
-def _shown_config(config: dict[str, Any]) -> dict[str, Any]:
-    """The configuration as the page shows it: a warm start by its entries' sources."""
-    warm = config.get("warm_start")
-    if not isinstance(warm, dict):
-        return config
-    sources = [f"{e.get('object')}, {e.get('finger')}: {e.get('source')}" for e in
-               warm.get("entries", []) if isinstance(e, dict)]  # fmt: skip
-    return config | {"warm_start": "; ".join(sources) or "none"}
 
 
 def _cell(value: Any) -> Any:
@@ -332,7 +329,7 @@ def _page(report: Report) -> str:
         '<h2 id="config">Configuration</h2>',
         html_table(
             ["field", "value"],
-            [[k, format_setting(v)] for k, v in flatten(_shown_config(info.config))],
+            [[k, format_setting(v)] for k, v in flatten(shown_config(info.config))],
             "config-table",
             numeric=[False, False],
         ),

@@ -14,7 +14,7 @@ import math
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
-__all__ = ["CSS", "format_number", "format_setting", "flatten", "html_table"]
+__all__ = ["CSS", "format_number", "format_setting", "flatten", "html_table", "shown_config"]
 
 CSS = """
 body { font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto;
@@ -92,3 +92,13 @@ def html_table(
         f'<table id="{table_id}"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(body)}</tbody></table>"
     )
+
+
+def shown_config(config: dict[str, Any]) -> dict[str, Any]:
+    """The configuration as the page shows it: a warm start by its entries' sources."""
+    warm = config.get("warm_start")
+    if not isinstance(warm, dict):
+        return config
+    sources = [f"{e.get('object')}, {e.get('finger')}: {e.get('source')}" for e in
+               warm.get("entries", []) if isinstance(e, dict)]  # fmt: skip
+    return config | {"warm_start": "; ".join(sources) or "none"}
