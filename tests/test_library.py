@@ -189,8 +189,10 @@ def test_the_command_line_lists_shows_exports_and_warm_starts(source, tmp_path):
     warm = [*common, "--store", str(store), "--warm-start", "library", "--warm-store", str(source)]
     done = runner.invoke(app, [*warm, "--json"])
     assert done.exit_code == 0, done.output
-    thumb = json.loads(done.output)["objects"]["spool"]["fingers"]["thumb"]
+    thumb = json.loads(done.stdout)["objects"]["spool"]["fingers"]["thumb"]
     assert thumb["warm_start"]["used"] is True
+    told = " ".join(done.stderr.split())
+    assert f"spool, thumb: warm start from spool at 10 N ({thumb['warm_start']['source']})" in told
     for extra, message in (
         (["--warm-start", "first"], "takes a campaign ID or 'library'"),
         (["--warm-store", str(source)], "give --warm-start too"),

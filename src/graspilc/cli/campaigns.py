@@ -276,6 +276,18 @@ def run(
                     highlight=False,
                     soft_wrap=True,
                 )
+            warm = entry.get("warm_start")
+            if warm and warm["used"]:
+                lo, hi = warm["force_n"]
+                predicted = warm["predicted_first_error_n"]
+                err_console.print(
+                    f"{name}, {finger}: warm start from {escape(warm['object'])} at {lo:g} N "
+                    f"({escape(warm['source'])}), carried to {hi:g} N; the model predicted "
+                    f"a first grasp of {predicted['warm']:.3g} N against {predicted['cold']:.3g} "
+                    "N from zero",
+                    highlight=False,
+                    soft_wrap=True,
+                )
     if as_json:
         print_json(out)
         return
