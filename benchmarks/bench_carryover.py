@@ -6,8 +6,9 @@ a test: nothing here asserts on a number.
 
 1. New force: the spool learned at 10 N (the source), then campaigns at 6 and 13 N cold
    and warm-started from the source in three ways: the feedforward copied as it is, scaled
-   by the force (``(F' - 0.2) / (F - 0.2)``, everything assumed to scale), and carried
-   through the identified loop (:func:`graspilc.carryover.carried`, what graspilc does).
+   by the force (``(F' - 0.2) / (F - 0.2)``, everything assumed to scale: graspilc's
+   default, :func:`graspilc.carryover.scaled`), and carried through the identified loop
+   (``warm_carry = "through-model"``, :func:`graspilc.carryover.through_model`).
 2. Same force from the library: the spool at 10 N warm-started from the source.
 3. New object: each object warm-started from each other object's campaign alone, against
    the object's own cold campaign (the sources).
@@ -53,19 +54,15 @@ def result(store: Store, cid: int, obj: str) -> dict[str, Any]:
     }
 
 
-def variant(entry: WarmEntry, how: str, config: CampaignConfig, obj: str) -> WarmEntry:
-    """The entry as the comparison uses it: copied as it is, or scaled by the force."""
+def variant(entry: WarmEntry, config: CampaignConfig, obj: str) -> WarmEntry:
+    """The entry as it is, its reference made the campaign's: a copy, carried by nothing."""
     from graspilc.hands.base import SAMPLE_PERIOD_S
     from graspilc.planning import reference_n
 
     target = reference_n(config, obj, "thumb")
     r = force_reference(target, config.samples, SAMPLE_PERIOD_S, config.rise_s,
                         config.contact_threshold_n)  # fmt: skip
-    f = entry.feedforward
-    if how == "scaled":
-        c = config.contact_threshold_n
-        f = [x * (target - c) / (entry.reference[-1] - c) for x in f]
-    return entry.model_copy(update={"reference": [float(x) for x in r], "feedforward": f})
+    return entry.model_copy(update={"reference": [float(x) for x in r]})
 
 
 def main() -> None:
@@ -111,10 +108,13 @@ def main() -> None:
         for force in FORCES_N:
             row = {"cold": go("spool", reference_n=force)}
             cfg = row["cold"]["config"]
-            for how in ("copied", "scaled"):
-                e = variant(entry, how, cfg, "spool")
-                row[how] = go("spool", reference_n=force, warm_start=WarmStart(entries=[e]))
-            row["carried"] = go("spool", reference_n=force, warm_start=WarmStart(entries=[entry]))
+            e = variant(entry, cfg, "spool")
+            row["copied"] = go("spool", reference_n=force, warm_start=WarmStart(entries=[e]))
+            whole = WarmStart(entries=[entry])
+            row["scaled"] = go("spool", reference_n=force, warm_start=whole)
+            row["carried"] = go(
+                "spool", reference_n=force, warm_start=whole, warm_carry="through-model"
+            )
             forces[f"{force:g}"] = row
         out["forces"] = forces
         out["same_force"] = go("spool", warm_start=WarmStart(entries=[entry]))
@@ -142,7 +142,7 @@ def markdown(out: dict[str, Any]) -> str:
     ]
     for force, row in out["forces"].items():
         cold = row["cold"]
-        for how in ("cold", "copied", "scaled", "carried"):
+        for how in ("cold", "copied", "scaled", "carried"):  # carried: through the model
             r = row[how]
             lines.append(
                 f"| {force} N | {how} | {r['first_n']:.2f} ({r['first_min_n']:.2f}-"

@@ -139,19 +139,48 @@ def _model(db: Store, cid: int, obj: str) -> tuple[np.ndarray, np.ndarray, float
 def test_carrying_through_the_model_loop_is_what_the_law_learns_at_the_new_force(
     paper_plant,
 ):
-    """On the model itself, a feedforward learned at 10 N and carried to 6 N equals the one
-    learned at 6 N (the law is linear), and its first grasp beats the copied one."""
+    """On the model itself, a feedforward learned at 10 N and carried to 6 N through the
+    loop equals the one learned at 6 N (the law is linear), and its first grasp beats the
+    copied one; scaling is exact where the learned part scales (a zero-start reference)."""
     T = youla.target_from_poles([-3.0, -3.0], 0.0568, 1)
     d = youla.design(paper_plant, T)
     law = ilc.LearningLaw(d.L, ilc.lowpass(1.5, 2, 0.0568), gain=0.5)
     r10, r6 = (force_reference(f, 90, 0.0568, 0.5, 0.2) for f in (10.0, 6.0))
     learned = carryover.model_feedforward(law, d.T, r10)
-    carried = carryover.carried(law, d.T, learned, r10, r6)
+    carried = carryover.through_model(law, d.T, learned, r10, r6)
     np.testing.assert_allclose(carried, carryover.model_feedforward(law, d.T, r6), atol=1e-9)
     at_6 = carryover.predicted_error_n(d.T, r6, carried)
     assert at_6 < 0.5 * carryover.predicted_error_n(d.T, r6, learned)
     # 4.6 N against 16.4 N from zero: what this law (γ 0.5, D at 1.5 Hz) reaches on the model
     assert at_6 < 0.35 * carryover.predicted_error_n(d.T, r6, np.zeros(90))
+    z10, z6 = (force_reference(f, 90, 0.0568, 0.5, 0.0) for f in (10.0, 6.0))
+    np.testing.assert_allclose(
+        carryover.scaled(carryover.model_feedforward(law, d.T, z10), z10, z6),
+        carryover.model_feedforward(law, d.T, z6),
+        atol=1e-9,
+    )
+    assert np.array_equal(carryover.scaled(learned, r10, r10), learned)
+
+
+def test_the_carry_to_another_force_is_the_configured_rule(source, tmp_path):
+    with Store(source, readonly=True) as db:
+        ws = library.warm_start(db, make_config(FIELDS), 1)
+    first = {}
+    for carry in ("scaled", "through-model"):
+        path = tmp_path / f"{carry}.sqlite"
+        cid = start(path, warm_start=ws, warm_carry=carry, reference_n=13.0, runs=1,
+                    iterations=0)  # fmt: skip
+        with Store(path, readonly=True) as db:
+            thumb = campaign.summary(db, cid)["objects"]["spool"]["fingers"]["thumb"]
+            first[carry] = db.iterations(cid)[("spool", "thumb")][0][0].feedforward
+        assert thumb["warm_start"]["carry"] == carry and thumb["warm_start"]["force_n"] == [
+            10.0,
+            13.0,
+        ]
+    np.testing.assert_allclose(first["scaled"], np.array(ws.entries[0].feedforward) * 12.8 / 9.8)
+    assert not np.allclose(first["through-model"], first["scaled"])
+    with pytest.raises(ConfigError, match="warm_carry says how a warm start"):
+        make_config(FIELDS | {"warm_carry": "through-model"})
 
 
 def test_a_warm_start_from_another_hand_or_trial_length_is_refused(source):

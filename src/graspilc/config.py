@@ -164,6 +164,11 @@ class CampaignConfig(BaseModel):
     warm_start: WarmStart | None = Field(
         None, description="learned feedforwards the runs start from (graspilc run --warm-start)"
     )
+    warm_carry: Literal["scaled", "through-model"] = Field(
+        "scaled",
+        description="how a warm start reaches another force: scaled with it, or the part "
+        "the model explains recomputed through the identified loop",
+    )
 
     @field_validator("fingers")
     @classmethod
@@ -217,6 +222,11 @@ class CampaignConfig(BaseModel):
                 f"gain is the paper law's γ, found gain {self.gain} with law {self.law!r}: "
                 "the p-type law's gain is ptype_gain (--gain with --law p-type), "
                 "norm-optimal and none have no gain"
+            )
+        if self.warm_carry != "scaled" and self.warm_start is None:
+            raise ValueError(
+                f"warm_carry says how a warm start reaches another force, found warm_carry "
+                f"{self.warm_carry!r} without a warm start: add --warm-start, or leave it out"
             )
         if self.ptype_gain != 0.5 and self.law != "p-type":
             raise ValueError(

@@ -382,7 +382,7 @@ def warm_feedforward(
 
     The entry of this finger on this object nearest in force, else the entry on the
     object whose identified model is nearest this one's (:func:`carryover.plant_distance`),
-    carried to this reference through this design's loop (:func:`carryover.carried`).
+    carried to this reference by ``config.warm_carry`` (:mod:`graspilc.carryover`).
     It is used only if the design's loop predicts a first grasp better than from zero;
     the returned record says which entry, the predictions, and why not where not.
     """
@@ -403,13 +403,17 @@ def warm_feedforward(
             mine,
             key=lambda e: carryover.plant_distance(make_tf(e.plant_num, e.plant_den, e.dt), P),
         )
-    uf = carryover.carried(law, d.T, entry.feedforward, entry.reference, reference)
+    if config.warm_carry == "scaled":
+        uf = carryover.scaled(entry.feedforward, entry.reference, reference)
+    else:
+        uf = carryover.through_model(law, d.T, entry.feedforward, entry.reference, reference)
     cold = carryover.predicted_error_n(d.T, reference, np.zeros_like(reference))
     warm = carryover.predicted_error_n(d.T, reference, uf)
     record: dict[str, Any] = {
         "source": entry.source,
         "object": entry.object,
         "force_n": [entry.reference[-1], float(reference[-1])],
+        "carry": config.warm_carry,
         "plant_distance": carryover.plant_distance(
             make_tf(entry.plant_num, entry.plant_den, entry.dt), P
         ),

@@ -29,7 +29,7 @@ OBJECT_NAMES = "spool, ball, dowel"
 FINGER_NAMES = "thumb, index, middle, ring, little"
 
 
-def with_warm_start(cfg: Any, source: str, store_path: Any) -> Any:
+def with_warm_start(cfg: Any, source: str, store_path: Any, carry: str | None = None) -> Any:
     """The configuration with the warm start's entries (read from a store read-only)."""
     from pathlib import Path
 
@@ -43,7 +43,8 @@ def with_warm_start(cfg: Any, source: str, store_path: Any) -> Any:
         fail(f"--warm-start reads {store_path}, which is no store file: give --warm-store")
     with Store(store_path, readonly=True) as ro:
         ws = warm_start(ro, cfg, None if source == "library" else int(source))
-    return make_config(cfg.model_dump() | {"warm_start": ws.model_dump()}, "--warm-start")
+    changes = {"warm_start": ws.model_dump()} | ({"warm_carry": carry} if carry else {})
+    return make_config(cfg.model_dump() | changes, "--warm-start")
 
 
 def run(
@@ -109,6 +110,11 @@ def run(
     warm_store: str | None = typer.Option(
         None, "--warm-store", help="Store --warm-start reads (default: --store)."
     ),
+    warm_carry: str | None = typer.Option(
+        None,
+        "--warm-carry",
+        help="How a warm start reaches another force: scaled (default) or through-model.",
+    ),
     workers: int | None = typer.Option(None, "--workers", help=WORKERS_HELP),
     scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
@@ -146,6 +152,7 @@ def run(
         "plant_den": None if plant_den is None else floats(plant_den, "--plant-den"),
         "plant_dt": dt,
         "plant_delay": plant_delay,
+        "warm_carry": warm_carry,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if no_constraints:
@@ -213,14 +220,15 @@ def run(
                 )
                 return campaign.summary(db, resume_id)
         learning_gain = overrides.pop("gain", None)
+        carry = overrides.pop("warm_carry", None)  # it needs the warm start, added below
         cfg = load_config(config, overrides) if config else make_config(overrides)
         if learning_gain is not None:  # --gain is the gain of whichever law is chosen
             key = "ptype_gain" if cfg.law == "p-type" else "gain"
             cfg = make_config(cfg.model_dump() | {key: learning_gain}, "--gain")
-        if warm_store is not None and warm_start is None:
-            fail("--warm-store names the store --warm-start reads: give --warm-start too")
+        if warm_start is None and (warm_store is not None or carry is not None):
+            fail("--warm-store and --warm-carry go with --warm-start: give --warm-start too")
         if warm_start is not None:
-            cfg = with_warm_start(cfg, warm_start, warm_store or path)
+            cfg = with_warm_start(cfg, warm_start, warm_store or path, carry)
         campaign.check(cfg)  # before the store is opened: a refusal writes nothing
         if cfg.backend == "serial":
             serial_port.append(str(cfg.port))
@@ -282,7 +290,8 @@ def run(
                 predicted = warm["predicted_first_error_n"]
                 err_console.print(
                     f"{name}, {finger}: warm start from {escape(warm['object'])} at {lo:g} N "
-                    f"({escape(warm['source'])}), carried to {hi:g} N; the model predicted "
+                    f"({escape(warm['source'])}), carried to {hi:g} N "
+                    f"({escape(warm.get('carry', 'scaled'))}); the model predicted "
                     f"a first grasp of {predicted['warm']:.3g} N against {predicted['cold']:.3g} "
                     "N from zero",
                     highlight=False,
