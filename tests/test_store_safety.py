@@ -214,11 +214,22 @@ def test_a_full_disk_interrupts_the_campaign_and_it_resumes_exactly(tmp_path, sm
     assert_same(arrays(whole), arrays(full))
 
 
+INTERRUPTIBLE = (
+    "import signal, sys\n"
+    "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+    "from graspilc.cli import app\n"
+    "app(sys.argv[1:], prog_name='graspilc')\n"
+)
+"""``graspilc`` whose Ctrl+C works wherever the tests run: a job a shell starts in the
+background (``cmd &``) inherits SIGINT ignored, and Python then leaves it ignored (as it
+should for a user's background campaign; a test that sends SIGINT needs it handled)."""
+
+
 def long_campaign(path: Path, stderr: int) -> subprocess.Popen:
     """An lti campaign (10 runs x 41 grasps) into ``path`` in its own process, to interrupt."""
     args = ["--backend", "lti", "--object", "spool", "--runs", "10", "--iterations", "40"]
     return subprocess.Popen(
-        [sys.executable, "-m", "graspilc", "run", *args, "--store", str(path)],
+        [sys.executable, "-c", INTERRUPTIBLE, "run", *args, "--store", str(path)],
         stdout=subprocess.DEVNULL,
         stderr=stderr,
         text=True,
@@ -302,6 +313,7 @@ def test_ctrl_c_names_the_campaign_to_resume(tmp_path):
 
 DROPPED_INTERRUPT = """
 import os, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as INTERRUPTIBLE
 from graspilc import progress
 grasp = progress.Tally.grasp
 class Finalizer:
