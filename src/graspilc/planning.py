@@ -395,14 +395,14 @@ def warm_feedforward(
             "why": f"no entry for the {finger} at a sample period of {m.dt} s",
         }
     P = make_tf(m.num, m.den, m.dt)
+    distance = {
+        id(e): carryover.plant_distance(make_tf(e.plant_num, e.plant_den, e.dt), P) for e in mine
+    }
     same = [e for e in mine if e.object == obj]
     if same:
         entry = min(same, key=lambda e: abs(e.reference[-1] - reference[-1]))
     else:
-        entry = min(
-            mine,
-            key=lambda e: carryover.plant_distance(make_tf(e.plant_num, e.plant_den, e.dt), P),
-        )
+        entry = min(mine, key=lambda e: distance[id(e)])
     if config.warm_carry == "scaled":
         uf = carryover.scaled(entry.feedforward, entry.reference, reference)
     else:
@@ -414,9 +414,7 @@ def warm_feedforward(
         "object": entry.object,
         "force_n": [entry.reference[-1], float(reference[-1])],
         "carry": config.warm_carry,
-        "plant_distance": carryover.plant_distance(
-            make_tf(entry.plant_num, entry.plant_den, entry.dt), P
-        ),
+        "plant_distance": distance[id(entry)],
         "predicted_first_error_n": {"cold": cold, "warm": warm},
     }
     if not warm < cold:

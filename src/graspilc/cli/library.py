@@ -16,6 +16,7 @@ ENTRY_HELP = "Entry number, as `graspilc library list` shows it."
 
 
 def _entries(store: str | None) -> list[Any]:
+    """The library of a store opened read-only (exit 2 with the reason otherwise)."""
     from graspilc.library import entries
 
     with open_store(store) as db:
@@ -23,12 +24,14 @@ def _entries(store: str | None) -> list[Any]:
 
 
 def _row(i: int, e: Any) -> dict[str, Any]:
+    from graspilc.library import held_force
+
     return {
         "entry": i,
         "backend": e.backend,
         "object": e.object,
         "finger": e.finger,
-        "force_n": e.reference[-1],
+        "force_n": held_force(e),
         "samples": len(e.feedforward),
         "error_norm_n": e.error_norm,
         "source": e.source,
