@@ -3,8 +3,11 @@
 A learning law that does not converge on the real hand (a plant far from its model)
 lets the error grow from grasp to grasp. :class:`DivergenceGuard` watches each trial's
 error norm, trips after a few consecutive increases, and keeps the feedforward of the
-lowest error seen, which the campaign then uses instead of the law's update. Its state
-is JSON-ready, so a resumed campaign continues with the same guard.
+lowest error seen, which the campaign then uses instead of the law's update. A grasp that
+fails after an update (the force reflex, most often: the update asked for more than the
+hand gives) halves the guard's step: the next grasps go from the last feedforward that
+held only part of the way to the law's update (:meth:`DivergenceGuard.back_off`). Its
+state is JSON-ready, so a resumed campaign continues with the same guard.
 :func:`named_causes` says, from the grasps themselves, where the linear prediction of a
 learning run does not hold: the reflex tripped, the command held at a bound, a start
 that changes from grasp to grasp, an error that rises again after its minimum.
@@ -12,6 +15,7 @@ that changes from grasp to grasp, an error that rises again after its minimum.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -30,8 +34,12 @@ class DivergenceGuard:
 
     Call :meth:`observe` after every trial with its error norm and the feedforward
     that produced it. When the norm has grown by more than ``growth`` (a fraction)
-    over the previous trial ``patience`` times in a row, the guard trips: learning
-    should stop and :attr:`best_feedforward` (lowest error norm seen) be used.
+    over the previous trial ``patience`` times in a row, or has stayed above the first
+    trial's (learning made the grasp worse than not learning) ``patience`` times in a row,
+    the guard trips: learning should stop and :attr:`best_feedforward` (lowest error norm
+    seen) be used. Call
+    :meth:`back_off` after a failed grasp: :attr:`step_scale` is the fraction of the
+    law's update the next feedforwards take (:meth:`step`).
 
     Parameters
     ----------
@@ -47,13 +55,29 @@ class DivergenceGuard:
         self.growth = float(growth)
         self.patience = int(patience)
         self.streak = 0
+        self.above = 0
         self.iterations = 0
+        self.first_norm: float | None = None
         self.last_norm: float | None = None
         self.best_norm: float | None = None
         self.best_iteration: int | None = None
         self.best_feedforward: Array | None = None
         self.tripped = False
         self.reason = ""
+        self.step_scale = 1.0
+        self.backoffs = 0
+
+    def back_off(self) -> None:
+        """A grasp failed after an update: halve the step of every later update."""
+        self.step_scale *= 0.5
+        self.backoffs += 1
+
+    def step(self, feedforward: Array, update: Array) -> Array:
+        """The next feedforward: :attr:`step_scale` of the way from ``feedforward`` (the
+        last one that held) to the law's ``update`` (exactly ``update`` at full step)."""
+        if self.step_scale == 1.0:
+            return update
+        return feedforward + self.step_scale * (update - feedforward)
 
     def observe(self, error_norm: float, feedforward: npt.ArrayLike) -> bool:
         """Record one trial; True to keep learning, False once the guard has tripped.
@@ -77,12 +101,22 @@ class DivergenceGuard:
             self.streak += 1
         else:
             self.streak = 0
+        if j == 0:
+            self.first_norm = norm
+        above = self.first_norm is not None and j > 0 and norm > self.first_norm
+        self.above = self.above + 1 if above and math.isfinite(self.growth) else 0
         self.last_norm = norm
-        if self.streak >= self.patience:
+        if self.streak >= self.patience or self.above >= self.patience:
             self.tripped = True
-            self.reason = (
+            why = (
                 f"the error norm grew by more than {100 * self.growth:g}% for {self.patience} "
-                f"consecutive iterations (to {norm:.4g} N at iteration {j}); learning stopped, "
+                "consecutive iterations"
+                if self.streak >= self.patience
+                else f"the error norm stayed above iteration 0's ({self.first_norm:.4g} N) for "
+                f"{self.patience} consecutive iterations"
+            )
+            self.reason = (
+                f"{why} (to {norm:.4g} N at iteration {j}); learning stopped, "
                 f"keeping the feedforward of iteration {self.best_iteration} "
                 f"(error norm {self.best_norm:.4g} N)"
             )
@@ -94,12 +128,16 @@ class DivergenceGuard:
             "growth": self.growth,
             "patience": self.patience,
             "streak": self.streak,
+            "above": self.above,
             "iterations": self.iterations,
+            "first_norm": self.first_norm,
             "last_norm": self.last_norm,
             "best_norm": self.best_norm,
             "best_iteration": self.best_iteration,
             "tripped": self.tripped,
             "reason": self.reason,
+            "step_scale": self.step_scale,
+            "backoffs": self.backoffs,
         }
         if include_feedforward and self.best_feedforward is not None:
             out["best_feedforward"] = self.best_feedforward.tolist()
@@ -112,12 +150,20 @@ class DivergenceGuard:
             g = cls(float(state["growth"]), int(state["patience"]))
             g.streak = int(state["streak"])
             g.iterations = int(state["iterations"])
+            first = state.get("first_norm")  # states stored before this rule: no first norm
+            g.first_norm = None if first is None else float(first)
+            g.above = int(state.get("above", 0))
             g.last_norm = None if state["last_norm"] is None else float(state["last_norm"])
             g.best_norm = None if state["best_norm"] is None else float(state["best_norm"])
             best = state["best_iteration"]
             g.best_iteration = None if best is None else int(best)
             g.tripped = bool(state["tripped"])
             g.reason = str(state["reason"])
+            # states stored before grasps backed off have neither: full steps
+            g.step_scale = float(state.get("step_scale", 1.0))
+            g.backoffs = int(state.get("backoffs", 0))
+            if not 0.0 < g.step_scale <= 1.0 or g.backoffs < 0:
+                raise ValueError("step_scale must be in (0, 1] and backoffs >= 0")
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(
                 f"expected a divergence-guard state as written by to_dict, found {state!r} ({exc})"

@@ -4,7 +4,9 @@ Every grasp drives the fingers of an :class:`~graspilc.planning.ObjectPlan` with
 controllers and the current feedforward (:func:`graspilc.loop.run_trial`, seeded by
 :func:`graspilc.seeds.trial_seed`), goes to the sink with each finger's divergence
 guard, and the laws learn the next feedforward from it; a damaged grasp is never
-learned from. The same rule decides after a grasp and on a resume whether the run
+learned from, and the grasps after it step only half as far again from the last
+feedforward that held towards the law's update (the update may be what broke it). The
+same rules decide after a grasp and on a resume what comes next and whether the run
 stops (converged, diverged, or too many failed grasps in a row), so a campaign killed
 between a grasp and its stop record ends as an uninterrupted one would.
 """
@@ -33,11 +35,11 @@ Array = npt.NDArray[np.float64]
 def next_feedforward(
     law: ilc.Law, guard: divergence.DivergenceGuard, uf: Array, error: Array, iteration: int = 0
 ) -> Array:
-    """The law's update after trial ``iteration``, or the best feedforward once the guard
-    has tripped."""
+    """The law's update after trial ``iteration`` (the guard's fraction of it, after failed
+    grasps), or the best feedforward once the guard has tripped."""
     if guard.tripped and guard.best_feedforward is not None:
         return guard.best_feedforward.copy()
-    return law.update(uf, error, iteration)
+    return guard.step(uf, law.update(uf, error, iteration))
 
 
 def learn(
@@ -62,6 +64,8 @@ def learn(
     growth = float("inf") if config.divergence_growth is None else config.divergence_growth
     guards = [divergence.DivergenceGuard(growth=growth) for _ in plans]
     norms: list[list[float]] = [[] for _ in plans]
+    # per finger, the last good grasp's feedforward, error and iteration (the law's memory)
+    memory: list[tuple[Array, Array, int] | None] = [None] * len(plans)
     start_at = failed_in_a_row = 0
 
     def stop(why: list[str]) -> None:
@@ -77,9 +81,8 @@ def learn(
             norms[i] = list(guard_state.pop("norms", []))
             guards[i] = divergence.DivergenceGuard.from_dict(guard_state)
             if s.feedforward is not None and s.error is not None:
-                uf[i] = next_feedforward(
-                    plans[i].law, guards[i], s.feedforward, s.error, s.memory_iteration or 0
-                )
+                memory[i] = (s.feedforward, s.error, s.memory_iteration or 0)
+                uf[i] = next_feedforward(plans[i].law, guards[i], *memory[i])
         start_at = states[0].last_iteration + 1
         memory = states[0].memory_iteration
         failed_in_a_row = start_at - (memory + 1 if memory is not None else 0)
@@ -113,6 +116,8 @@ def learn(
                 norm = float(np.linalg.norm(log.error_n[i]))
                 guards[i].observe(norm, uf[i])
                 norms[i].append(norm)
+            elif memory[i] is not None:  # stored with the grasp, so a resume steps alike
+                guards[i].back_off()
             records.append(
                 Iteration(
                     plan.name,
@@ -136,9 +141,13 @@ def learn(
         if log.ok:
             failed_in_a_row = 0
             for i, p in enumerate(plans):
-                uf[i] = next_feedforward(p.law, guards[i], uf[i], log.error_n[i], j)
-        else:  # never learn from a damaged grasp: the next one reuses uf
+                memory[i] = (uf[i].copy(), log.error_n[i], j)
+                uf[i] = next_feedforward(p.law, guards[i], *memory[i])
+        else:  # never learn from a damaged grasp: a shorter step from the last good one
             failed_in_a_row += 1
+            for i, p in enumerate(plans):
+                if memory[i] is not None:
+                    uf[i] = next_feedforward(p.law, guards[i], *memory[i])
         why = _should_stop(config, guards, norms, failed_in_a_row)
         if why and j < k_last:
             stop(why)

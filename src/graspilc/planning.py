@@ -45,8 +45,6 @@ __all__ = [
     "make_law",
     "learning_design",
     "FingerPlan",
-    "FORCE_MARGIN",
-    "constrained",
     "plant_delay",
     "design_finger",
     "warm_feedforward",
@@ -189,9 +187,7 @@ def identify(
         for i in range(len(fingers)):
             if best[i] is not None:
                 continue
-            found = _candidate(
-                u[i], y[i], u_val[i], y_val[i], hand.period_s, config.law == "paper"
-            )
+            found = _candidate(u[i], y[i], u_val[i], y_val[i], hand.period_s, config.law == "paper")
             if isinstance(found, str):
                 why[i].append(f"attempt {attempt + 1}: {found}")
                 continue
@@ -301,26 +297,6 @@ def learning_design(
         effort_price=config.effort_price,
     )
     return ld.as_dict()
-
-
-FORCE_MARGIN = 0.9
-"""The learned feedforward may ask for this fraction of the board's force reflex at most."""
-
-
-def constrained(
-    law: ilc.Law, d: youla.Design, reference: Array, hand: Hand, contact_deg: float
-) -> ilc.ConstrainedLaw:
-    """``law`` with every update projected onto the hand's limits (:class:`ConstrainedLaw`):
-    no command below contact nor past the servo's range, the hand's slew limit, and a
-    force below :data:`FORCE_MARGIN` of its reflex."""
-    lim = hand.limits
-    limits = ilc.GraspLimits(
-        command_min_deg=0.0,
-        command_max_deg=lim.max_deg - contact_deg,
-        slew_deg=lim.max_slew_deg_per_s * hand.period_s,
-        force_max_n=FORCE_MARGIN * lim.force_limit_n,
-    )
-    return ilc.ConstrainedLaw(law, d.T, d.C, tuning.command_map(d.P, d.C), reference, limits)
 
 
 @dataclass
@@ -517,7 +493,7 @@ def plan_object(
         contact = models[f].contact_deg
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
         if config.constrained:
-            law = constrained(law, d, r_f, hand, contact)
+            law = tuning.constrained(law, d, r_f, hand.limits, contact)
         plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp, warm))
     r = np.array(
         [

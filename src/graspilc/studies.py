@@ -18,7 +18,7 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import lti
+from graspilc import divergence, lti
 from graspilc.convergence import (
     ConvergenceAnalysis,
     Prediction,
@@ -29,8 +29,8 @@ from graspilc.convergence import (
 )
 from graspilc.divergence import DivergenceGuard
 from graspilc.errors import DataError
-from graspilc.hands.lti import LtiHandBatch
-from graspilc.ilc import Law, LawName, lowpass, make_law
+from graspilc.hands.lti import CONTACT_DEG, DEFAULT_LIMITS, LtiHandBatch
+from graspilc.ilc import ConstrainedLaw, Law, LawName, lowpass, make_law
 from graspilc.objects import RISE_S, force_reference
 from graspilc.youla import closed_loop_maps, design, target_from_poles
 
@@ -69,7 +69,10 @@ class StudyResult:
     learning: dict[str, Any] | None = None
     """The learning design the law came from (:mod:`graspilc.tuning`), if any."""
     causes: tuple[str, ...] = ()
-    """What in the plant the linear prediction leaves out, named (see :func:`study`)."""
+    """What in the plant and in the trials the linear prediction leaves out, named (see
+    :func:`study` and :func:`graspilc.divergence.named_causes`)."""
+    guard_reasons: tuple[str, ...] = ()
+    """Why each stopped run's guard tripped."""
 
     def warnings(self) -> list[str]:
         """What the user must hear: the measured error above the prediction or above
@@ -80,13 +83,20 @@ class StudyResult:
         if self.learning is not None and self.learning.get("warning"):
             out.append(str(self.learning["warning"]))
         last = mean.size - 1
-        if last > 0 and mean[last] > mean[0]:
+        runs = self.error_norms.shape[0]
+        # the runs' own spread: a last trial within noise of the first is not worse
+        if last > 0 and mean[last] > mean[0] + 3.0 * np.hypot(std[0], std[last]) / np.sqrt(runs):
             out.append(
                 f"the error ends above iteration 0 ({mean[last]:.3g} N at iteration {last} vs "
                 f"{mean[0]:.3g} N): learning made it worse; lower the gain or add a D"
             )
+        if self.guard_reasons:
+            out.append(
+                f"the divergence guard stopped learning on {len(self.guard_reasons)} of {runs} "
+                f"runs, which keep their best feedforward (the first: {self.guard_reasons[0]})"
+            )
         # a prediction is an expectation over runs: allow 3 standard errors and 25 %
-        slack = 3.0 * std / np.sqrt(self.error_norms.shape[0])
+        slack = 3.0 * std / np.sqrt(runs)
         above = np.flatnonzero(mean > 1.25 * self.predicted_error_norms + slack)
         if above.size:
             j = int(above[0])
@@ -178,33 +188,47 @@ def monte_carlo(
     spread = np.random.default_rng(gain_seq).uniform(-plant_error, plant_error, runs)
     gains = plant_gain * (1.0 + spread) if plant_error > 0 else np.full(runs, float(plant_gain))
     hands = LtiHandBatch(P, hand_seq.spawn(runs), plant_gain_error=gains, **hand_options)
-    guards = (
-        None
-        if guard is None
-        else [DivergenceGuard(guard.growth, guard.patience) for _ in range(runs)]
-    )
+    # as a campaign (graspilc.learning_run): a guard per run, which also halves the step
+    # after a failed trial; without ``guard`` it never stops a run
+    template = guard or DivergenceGuard(growth=math.inf)
+    guards = [DivergenceGuard(template.growth, template.patience) for _ in range(runs)]
     uf = np.zeros((runs, n))
+    memory_uf, memory_e = np.zeros((runs, n)), np.zeros((runs, n))
+    memory_j = np.full(runs, -1)  # the last good trial of each run (-1: none yet)
     norms = np.empty((runs, iterations + 1))
     faulted = np.zeros((runs, iterations + 1), dtype=bool)
     learning = np.ones(runs, dtype=bool)
     first_error: Array | None = None
+    forces: list[Array] = []
+    servos: list[Array] = []
     for j in range(iterations + 1):
         trial = hands.run_trial(C, r, uf)
+        forces.extend(trial.force_n[trial.ok])
+        servos.extend(trial.servo_deg[trial.ok])
         norms[:, j] = np.linalg.norm(trial.error_n, axis=1)
         if j == 0 and trial.ok.any():
             first_error = trial.error_n[trial.ok]
         faulted[:, j] = ~trial.ok
-        if guards is not None:
-            for i in np.flatnonzero(learning & trial.ok):  # as a campaign: faulted trials
-                if not guards[i].observe(norms[i, j], uf[i]):  # are not evidence
-                    learning[i] = False
-                    uf[i] = guards[i].best_feedforward
-        if j < iterations:
-            nxt = law.update(uf, trial.error_n, j)
-            take = learning & trial.ok
-            uf = np.where(take[:, None], nxt, uf)
+        for i in np.flatnonzero(learning & trial.ok):  # as a campaign: faulted trials
+            if not guards[i].observe(norms[i, j], uf[i]):  # are not evidence
+                learning[i] = False
+                uf[i] = guards[i].best_feedforward
+        if j == iterations:
+            break
+        for i in np.flatnonzero(learning & ~trial.ok & (memory_j >= 0)):
+            guards[i].back_off()
+        good = learning & trial.ok
+        memory_uf[good], memory_e[good], memory_j[good] = uf[good], trial.error_n[good], j
+        go = learning & (memory_j >= 0)
+        for m in np.unique(memory_j[go]):  # one batched update per memory iteration
+            rows = np.flatnonzero(go & (memory_j == m))
+            nxt = law.update(memory_uf[rows], memory_e[rows], int(m))
+            for k, i in enumerate(rows):
+                uf[i] = guards[i].step(memory_uf[i], nxt[k])
     loop_ = closed_loop(P, C, plant_gain)
-    analysis = analyze(law, loop_, n)
+    # the prediction is linear: inside the hand's limits a projected law is its inner law
+    linear = law.law if isinstance(law, ConstrainedLaw) else law
+    analysis = analyze(linear, loop_, n)
     noise = float(hand_options.get("noise_std_n", 0.0))
     # from the measured first trial: the approach leaves the hand at contact with some
     # force and servo state, which (I - T) r alone does not describe
@@ -212,10 +236,33 @@ def monte_carlo(
     step = float(hand_options.get("servo_resolution_deg", hands.servo_resolution_deg))
     ps = lti.make_tf(*closed_loop_maps(scaled_plant(P, plant_gain), C)["PS"], float(P.dt))
     pred = predict(
-        law, loop_, r, iterations, noise, initial_error=e0, input_noise=([ps], step / math.sqrt(12))
+        linear,
+        loop_,
+        r,
+        iterations,
+        noise,
+        initial_error=e0,
+        input_noise=([ps], step / math.sqrt(12)),
     )
     assert isinstance(pred, Prediction)
-    return StudyResult(norms, pred.error_norms, analysis, gains, faulted, ~learning)
+    limits = hand_options.get("limits", DEFAULT_LIMITS)
+    causes = divergence.named_causes(
+        forces,
+        servos,
+        norms.mean(axis=0),
+        ["faults: FORCE_LIMIT"] * int(faulted.sum()),  # the only fault the model hand has
+        limits.max_deg - float(np.min(hands.contact_deg)),
+    )
+    return StudyResult(
+        norms,
+        pred.error_norms,
+        analysis,
+        gains,
+        faulted,
+        ~learning,
+        causes=tuple(causes),
+        guard_reasons=tuple(g.reason for g in guards if g.tripped),
+    )
 
 
 def study(
@@ -236,7 +283,8 @@ def study(
     noise_std_n: float = 0.05,
     plant_error: float = 0.0,
     plant_gain: float = 1.0,
-    use_guard: bool = False,
+    use_guard: bool = True,
+    constrained: bool = True,
     input_weight: float = 0.0,
     step_weight: float = 1e-3,
     servo_resolution_deg: float = 0.1,
@@ -261,6 +309,10 @@ def study(
     as given ("auto" meaning no D) and use T as a model only, so a plant zero outside the
     unit circle is kept in T (:func:`graspilc.youla.design` with ``invert=False``).
     ``inverse`` and ``effort_price`` go to the learning design (None: its default).
+
+    As a campaign's defaults, each run has the divergence guard (``use_guard``), which
+    also halves the step after a faulted trial, and every update is projected onto the
+    hand's limits (``constrained``: :func:`graspilc.tuning.constrained`).
     """
     P = lti.make_tf(plant_num, plant_den, dt)
     d = design(P, target_from_poles(poles_s, dt, delay), invert=law == "paper")
@@ -301,6 +353,10 @@ def study(
             input_weight=input_weight,
             step_weight=step_weight,
         )
+    if constrained:
+        from graspilc import tuning
+
+        the_law = tuning.constrained(the_law, d, r, DEFAULT_LIMITS, CONTACT_DEG)
     result = monte_carlo(
         d.P,
         d.C,
@@ -311,23 +367,36 @@ def study(
         seed=seed,
         plant_gain=plant_gain,
         plant_error=plant_error,
-        guard=DivergenceGuard() if use_guard else None,
+        guard=DivergenceGuard(growth=_campaign_growth()) if use_guard else None,
         noise_std_n=noise_std_n,
         servo_resolution_deg=servo_resolution_deg,
     )
-    return replace(result, learning=learning, causes=tuple(plant_causes(d, servo_resolution_deg)))
+    causes = (*plant_causes(d, servo_resolution_deg), *result.causes)
+    return replace(result, learning=learning, causes=causes)
+
+
+def _campaign_growth() -> float:
+    """The divergence guard's growth of a campaign's defaults (``divergence_growth``)."""
+    from graspilc.config import CampaignConfig
+
+    growth = CampaignConfig.model_fields["divergence_growth"].default
+    assert isinstance(growth, float)
+    return growth
 
 
 RINGING_POLE = 0.9
 """A pole of C with a negative real part beyond this radius rings at the Nyquist frequency."""
 STEP_FORCE_N = 0.5
 """Force of one servo step (N) above which the quantization is named."""
+LIGHT_DAMPING = 0.5
+"""A plant pole with a damping ratio below this that C cancels is named."""
 
 
 def plant_causes(d: Any, servo_resolution_deg: float) -> list[str]:
     """What in the plant the linear prediction leaves out: a servo step worth more than
-    :data:`STEP_FORCE_N` of force, and a controller that rings (it cancels a plant zero
-    near -1)."""
+    :data:`STEP_FORCE_N` of force, a controller that rings (it cancels a plant zero
+    near -1), and a lightly damped plant pole that C cancels (the Youla design puts the
+    plant's poles into C's zeros, so they stay in the response to the start state)."""
     out = []
     step_n = abs(lti.dc_gain(d.P)) * servo_resolution_deg
     if step_n > STEP_FORCE_N:
@@ -344,4 +413,18 @@ def plant_causes(d: Any, servo_resolution_deg: float) -> list[str]:
             "so its command rings at the Nyquist frequency, where the hand is not linear (no "
             "force below contact, servo steps): the linear prediction does not hold there"
         )
+    dt = float(d.P.dt)
+    zeros_c = lti.roots(lti.parts(d.C)[0])
+    for p in lti.roots(lti.parts(d.P)[1]):
+        if p.imag < 0 or abs(p) < 1e-9 or not np.any(np.abs(zeros_c - p) < 1e-6):
+            continue
+        s_ = np.log(complex(p)) / dt
+        zeta = -s_.real / abs(s_)
+        if zeta < LIGHT_DAMPING:
+            out.append(
+                f"C cancels the plant's lightly damped pole at z = {np.round(p, 3)} (damping "
+                f"ratio {zeta:.2f} at {abs(s_.imag) / (2 * math.pi):.2g} Hz): the start of each "
+                "grasp, which contact detection makes different every time, rings with the "
+                "plant's own damping, which neither C nor learning adds to"
+            )
     return out

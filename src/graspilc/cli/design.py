@@ -343,7 +343,17 @@ def simulate(
     iterations: int = typer.Option(10, help="Learning updates per run (trials = iterations + 1)."),
     samples: int = typer.Option(90, help="Samples per trial N."),
     reference_n: float = typer.Option(10.0, "--reference-n", help="Force reference (N)."),
-    guard: bool = typer.Option(False, "--guard", help="Stop runs whose error keeps growing."),
+    guard: bool = typer.Option(
+        True,
+        "--guard/--no-guard",
+        help="Divergence guard, as in campaigns: stop runs whose error keeps growing, and "
+        "halve the step after a faulted trial.",
+    ),
+    constrained: bool = typer.Option(
+        True,
+        "--constrained/--unconstrained",
+        help="Project every update onto the hand's limits, as in campaigns.",
+    ),
     seed: int = typer.Option(0, help="Seed of gains and noise."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
 ) -> None:
@@ -384,6 +394,7 @@ def simulate(
             plant_error=plant_error,
             plant_gain=plant_gain,
             use_guard=guard,
+            constrained=constrained,
             input_weight=input_weight,
             step_weight=step_weight,
             servo_resolution_deg=servo_resolution,

@@ -65,6 +65,8 @@ NOISE_BLOCK = 256
 """Readings per block of sensor noise drawn at once (rows of 5 fingers)."""
 
 DEFAULT_LIMITS = SafetyLimits()
+CONTACT_DEG = 20.0
+"""Where a model-based finger touches its object unless told (degrees)."""
 """The rig's limits: 0-180 degrees, 600 deg/s, force reflex at 18 N."""
 
 UNLIMITED = SafetyLimits(
@@ -258,7 +260,7 @@ class LtiHand(Hand):
         *,
         seed: Seed = None,
         noise_std_n: float = 0.0,
-        contact_deg: npt.ArrayLike = 20.0,
+        contact_deg: npt.ArrayLike = CONTACT_DEG,
         plant_gain_error: npt.ArrayLike = 1.0,
         drift_n_per_trial: float = 0.0,
         servo_resolution_deg: float = 1.0,
@@ -406,7 +408,7 @@ class LtiHandBatch:
         *,
         finger: int = 0,
         noise_std_n: float = 0.0,
-        contact_deg: npt.ArrayLike = 20.0,
+        contact_deg: npt.ArrayLike = CONTACT_DEG,
         plant_gain_error: npt.ArrayLike = 1.0,
         drift_n_per_trial: float = 0.0,
         servo_resolution_deg: float = 1.0,

@@ -319,10 +319,7 @@ def _page(report: Report) -> str:
         "feedforward is what <code>graspilc run --warm-start</code> begins from.</p>",
         html_table(
             ["object", "finger", "force (N)", "||e|| (N)", "from"],
-            [
-                [w.object, w.finger, w.reference[-1], w.error_norm, w.source]
-                for w in report.library
-            ],
+            [[w.object, w.finger, w.reference[-1], w.error_norm, w.source] for w in report.library],
             "library-table",
             numeric=[False, False, True, True, False],
         ),
