@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
 from graspilc import campaign
@@ -211,19 +211,8 @@ def test_a_gain_that_learns_too_hard_is_held_by_the_limits_and_warned(tmp_path):
     # γ = 2.6 on a near-exact model: 1 - γ L T = -1.6, the unconstrained error grows until
     # the force reflex spoils every grasp. Projected onto the hand's limits, no grasp trips
     # the reflex and the error stays bounded (nothing winds up), and the summary says it
-    # ends above iteration 0. (The divergence guard itself: tests/test_divergence.py.)
-    cfg = make_config(
-        {
-            "backend": "lti",
-            "objects": ["spool"],
-            "runs": 1,
-            "iterations": 8,
-            "gain": 2.6,
-            "cutoff_hz": None,
-            "reference_n": 4.0,
-            "inverse": "exact",
-        }
-    )
+    # ends above iteration 0 (without the divergence guard, which would stop it: below).
+    cfg = make_config(TOO_HARD | {"divergence_growth": None})
     with Store(tmp_path / "s.sqlite") as db:
         cid = campaign.start(cfg, db)
         out = campaign.summary(db, cid)
@@ -240,11 +229,41 @@ def test_a_gain_that_learns_too_hard_is_held_by_the_limits_and_warned(tmp_path):
     assert any("the error ends above iteration 0" in w for w in warnings)
 
 
-class FaultOnce:
-    """A model-based hand that reports a lost frame during one chosen grasp."""
+TOO_HARD = {
+    "backend": "lti",
+    "objects": ["spool"],
+    "runs": 1,
+    "iterations": 8,
+    "gain": 2.6,
+    "cutoff_hz": None,
+    "reference_n": 4.0,
+    "inverse": "exact",
+}
 
-    def __init__(self, hand, bad_trial: int):
+
+def test_the_guard_stops_learning_that_stays_worse_than_none(tmp_path):
+    # The same γ = 2.6 with the default guard: two grasps above iteration 0's error stop
+    # the run, which keeps iteration 0's feedforward (zero) as its best.
+    with Store(tmp_path / "s.sqlite") as db:
+        cid = campaign.start(make_config(TOO_HARD), db)
+        (run,) = db.runs(cid)
+        its = db.iterations(cid)["spool", "thumb"][0]
+        state = db.run_state(cid, "spool", "thumb", 0)
+    norms = [float(np.linalg.norm(its[j].error)) for j in sorted(its)]
+    assert len(norms) == 3 and min(norms[1:]) > norms[0]
+    assert run.stop_reason is not None
+    assert "stayed above iteration 0's" in run.stop_reason
+    assert "keeping the feedforward of iteration 0" in run.stop_reason
+    assert state is not None and state.guard["best_iteration"] == 0
+
+
+class FaultOnce:
+    """A model-based hand that reports a lost frame during one chosen grasp (or, with
+    ``every_later``, during it and every later one)."""
+
+    def __init__(self, hand, bad_trial: int, every_later: bool = False):
         self.hand, self.bad_trial, self.trials = hand, bad_trial, 0
+        self.every_later = every_later
 
     def __getattr__(self, name):
         return getattr(self.hand, name)
@@ -261,7 +280,7 @@ class FaultOnce:
 
     def step(self, servo_deg) -> Reading:
         r = self.hand.step(servo_deg)
-        if self.trials == self.bad_trial:
+        if self.trials == self.bad_trial or (self.every_later and self.trials > self.bad_trial):
             return Reading(
                 r.time_s, r.force_n, r.servo_deg, r.faults | Fault.LOST_FRAMES, r.sequence
             )
@@ -279,20 +298,25 @@ def test_a_damaged_grasp_is_stored_as_failed_and_never_learned_from(tmp_path):
         its = db.iterations(cid)[("spool", "thumb")][0]
     assert [its[j].status for j in range(4)] == ["ok", "failed", "ok", "ok"]
     assert "LOST_FRAMES" in its[1].note
-    # Iteration 2 reuses the feedforward iteration 1 had, learned from iteration 0 only.
-    assert_array_equal(its[2].feedforward, its[1].feedforward)
+    # Iteration 2 learns from iteration 0 only, half as far: the update from iteration 0
+    # (zero feedforward) may be what broke grasp 1.
+    assert_allclose(its[2].feedforward, 0.5 * its[1].feedforward, rtol=0, atol=1e-12)
     assert np.any(its[1].feedforward != 0)
+    with Store(tmp_path / "s.sqlite", create=False) as db:
+        state = db.run_state(cid, "spool", "thumb", 0)
+    assert state is not None and state.guard["step_scale"] == 0.5
 
 
-def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
-    # γ = 3 overshoots into the force reflex at once: every later grasp would fail alike
-    # (unconstrained: the projection onto the limits would keep it below the reflex).
+def test_a_grasp_that_trips_the_reflex_is_followed_by_a_shorter_step(tmp_path):
+    # γ = 3 unconstrained overshoots into the force reflex at iteration 1; iteration 2
+    # goes half as far from iteration 0's feedforward (γ 1.5 in effect) and holds, and
+    # learning goes on from there at that step.
     cfg = make_config(
         {
             "backend": "lti",
             "objects": ["spool"],
             "runs": 1,
-            "iterations": 8,
+            "iterations": 4,
             "gain": 3.0,
             "cutoff_hz": None,
             "inverse": "exact",
@@ -301,39 +325,70 @@ def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
     )
     with Store(tmp_path / "s.sqlite") as db:
         cid = campaign.start(cfg, db)
+        its = db.iterations(cid)[("spool", "thumb")][0]
+    assert [its[j].status for j in range(5)] == ["ok", "failed", "ok", "ok", "ok"]
+    assert its[1].note == "faults: FORCE_LIMIT"
+    assert_allclose(its[2].feedforward, 0.5 * its[1].feedforward, rtol=0, atol=1e-12)
+    norms = [float(np.linalg.norm(its[j].error)) for j in (0, 2, 3, 4)]
+    assert norms[-1] < 0.5 * norms[0]
+
+
+def _always_failing(c, o):
+    # the identification's four resets, then iteration 0 ok and every later grasp failing
+    return FaultOnce(campaign.make_hand(c, o), bad_trial=6, every_later=True)
+
+
+FAILING = {"backend": "lti", "objects": ["spool"], "runs": 1}
+
+
+def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
+    # each failed grasp halves the next step from iteration 0's feedforward: 1, 1/2, 1/4
+    cfg = make_config(FAILING | {"iterations": 8})
+    with Store(tmp_path / "s.sqlite") as db:
+        cid = db.create_campaign(cfg.model_dump(), seed=cfg.seed)
+        campaign.execute(db, cid, cfg, hand_factory=_always_failing)
         (run,) = db.runs(cid)
         its = list(db.iterations(cid)[("spool", "thumb")][0].values())
     assert [it.status for it in its] == ["ok", "failed", "failed", "failed"]
-    assert all(it.note == "faults: FORCE_LIMIT" for it in its[1:])
+    assert all("LOST_FRAMES" in it.note for it in its[1:])
+    for k in (2, 3):
+        assert_allclose(its[k].feedforward, 0.5 ** (k - 1) * its[1].feedforward, atol=1e-12)
     assert run.stop_reason is not None
     assert run.stop_reason.startswith("aborted: 3 grasps in a row failed")
 
 
 def test_resume_after_three_failed_grasps_ends_as_the_uninterrupted_run(tmp_path):
     # Learn to iteration 3 (three failed grasps, the last one at K: no stop yet), then on
-    # to 8: the resumed run must stop where a campaign planned to 8 stopped.
-    fields = {
-        "backend": "lti",
-        "objects": ["spool"],
-        "runs": 1,
-        "gain": 3.0,
-        "cutoff_hz": None,
-        "inverse": "exact",
-        "constrained": False,
-    }
+    # to 8: the resumed run must stop where a campaign planned to 8 stopped, with the same
+    # shortened steps.
     with Store(tmp_path / "a.sqlite") as db:
-        cid = campaign.start(make_config(fields | {"iterations": 3}), db)
+        cfg = make_config(FAILING | {"iterations": 3})
+        cid = db.create_campaign(cfg.model_dump(), seed=cfg.seed)
+        campaign.execute(db, cid, cfg, hand_factory=_always_failing)
         assert db.runs(cid)[0].stop_reason is None
-        campaign.resume(db, cid, iterations=8)
+        campaign.resume(
+            db,
+            cid,
+            iterations=8,
+            hand_factory=lambda c, o: FaultOnce(
+                campaign.make_hand(c, o), bad_trial=0, every_later=True
+            ),
+        )
         (resumed,) = db.runs(cid)
         n_resumed = len(db.done(cid))
+        a = [it.feedforward for it in db.iterations(cid)[("spool", "thumb")][0].values()]
     with Store(tmp_path / "b.sqlite") as db:
-        cid = campaign.start(make_config(fields | {"iterations": 8}), db)
+        cfg = make_config(FAILING | {"iterations": 8})
+        cid = db.create_campaign(cfg.model_dump(), seed=cfg.seed)
+        campaign.execute(db, cid, cfg, hand_factory=_always_failing)
         (whole,) = db.runs(cid)
         n_whole = len(db.done(cid))
+        b = [it.feedforward for it in db.iterations(cid)[("spool", "thumb")][0].values()]
     assert resumed.stop_reason == whole.stop_reason
     assert resumed.stop_reason is not None and resumed.stop_reason.startswith("aborted")
     assert n_resumed == n_whole == 4
+    for x, y in zip(a, b, strict=True):
+        assert_array_equal(x, y)
 
 
 def test_learning_continues_another_day_from_the_stored_memory(tmp_path):
@@ -408,5 +463,6 @@ def test_json_is_strict_when_every_run_of_an_iteration_failed(tmp_path):
 
     out = json.loads(result.stdout, parse_constant=refuse)
     its = out["objects"]["spool"]["iterations"]
-    assert [it["runs"] for it in its] == [1, 0, 0]
+    # γ = 3 trips the reflex at iteration 1; iteration 2's half step holds
+    assert [it["runs"] for it in its] == [1, 0, 1]
     assert its[1]["error_norm_mean"] is None and its[0]["error_norm_mean"] > 0

@@ -88,3 +88,32 @@ def test_named_causes_count_what_the_grasps_show():
     assert "rises again after its minimum (1 N at iteration 2, 1.5 N at iteration 3)" in text
     quiet = named_causes([np.full(n, 5.0)] * 3, [ok] * 3, [20.0, 2.0, 1.0], [], 7.5)
     assert quiet == []
+
+
+def test_guard_trips_when_the_error_stays_above_iteration_0():
+    # rises of 20 % at most (no streak of growth), but learning is worse than none
+    guard = divergence.DivergenceGuard(growth=0.2, patience=2)
+    for j, norm in enumerate([10.0, 11.9, 11.5]):
+        keep = guard.observe(norm, np.full(3, float(j)))
+    assert not keep and guard.tripped
+    assert "stayed above iteration 0's (10 N) for 2 consecutive iterations" in guard.reason
+    assert guard.best_iteration == 0
+    # without a guard (growth infinite, as a campaign's divergence_growth = None) it never trips
+    free = divergence.DivergenceGuard(growth=float("inf"))
+    assert all(free.observe(n, np.zeros(3)) for n in [10.0, 30.0, 40.0, 50.0])
+
+
+def test_back_off_halves_the_step_from_the_feedforward_that_held():
+    guard = divergence.DivergenceGuard()
+    held, update = np.array([1.0, 2.0]), np.array([5.0, -2.0])
+    assert guard.step(held, update) is update  # full step: the law's update itself
+    guard.back_off()
+    guard.back_off()
+    assert_allclose(guard.step(held, update), [2.0, 1.0])
+    restored = divergence.DivergenceGuard.from_dict(json.loads(json.dumps(guard.to_dict())))
+    assert restored.step_scale == 0.25 and restored.backoffs == 2
+    old = guard.to_dict()
+    del old["step_scale"], old["backoffs"], old["first_norm"], old["above"]
+    assert divergence.DivergenceGuard.from_dict(old).step_scale == 1.0  # stored before
+    with pytest.raises(DataError, match="to_dict"):
+        divergence.DivergenceGuard.from_dict(guard.to_dict() | {"step_scale": 0.0})

@@ -336,8 +336,17 @@ def test_a_ctrl_c_python_drops_in_a_finalizer_still_stops_the_campaign(tmp_path)
     path = tmp_path / "s.sqlite"
     args = ["--backend", "lti", "--object", "spool", "--runs", "2", "--iterations", "10"]
     done = subprocess.run(
-        [sys.executable, "-c", DROPPED_INTERRUPT, "run", *args, "--workers", "1",
-         "--store", str(path)],  # fmt: skip
+        [
+            sys.executable,
+            "-c",
+            DROPPED_INTERRUPT,
+            "run",
+            *args,
+            "--workers",
+            "1",
+            "--store",
+            str(path),
+        ],  # fmt: skip
         capture_output=True,
         text=True,
         timeout=300,

@@ -65,7 +65,7 @@ def learn(
     guards = [divergence.DivergenceGuard(growth=growth) for _ in plans]
     norms: list[list[float]] = [[] for _ in plans]
     # per finger, the last good grasp's feedforward, error and iteration (the law's memory)
-    memory: list[tuple[Array, Array, int] | None] = [None] * len(plans)
+    last_good: list[tuple[Array, Array, int] | None] = [None] * len(plans)
     start_at = failed_in_a_row = 0
 
     def stop(why: list[str]) -> None:
@@ -81,8 +81,8 @@ def learn(
             norms[i] = list(guard_state.pop("norms", []))
             guards[i] = divergence.DivergenceGuard.from_dict(guard_state)
             if s.feedforward is not None and s.error is not None:
-                memory[i] = (s.feedforward, s.error, s.memory_iteration or 0)
-                uf[i] = next_feedforward(plans[i].law, guards[i], *memory[i])
+                good = last_good[i] = (s.feedforward, s.error, s.memory_iteration or 0)
+                uf[i] = next_feedforward(plans[i].law, guards[i], *good)
         start_at = states[0].last_iteration + 1
         memory = states[0].memory_iteration
         failed_in_a_row = start_at - (memory + 1 if memory is not None else 0)
@@ -116,7 +116,7 @@ def learn(
                 norm = float(np.linalg.norm(log.error_n[i]))
                 guards[i].observe(norm, uf[i])
                 norms[i].append(norm)
-            elif memory[i] is not None:  # stored with the grasp, so a resume steps alike
+            elif last_good[i] is not None:  # stored with the grasp, so a resume steps alike
                 guards[i].back_off()
             records.append(
                 Iteration(
@@ -141,13 +141,13 @@ def learn(
         if log.ok:
             failed_in_a_row = 0
             for i, p in enumerate(plans):
-                memory[i] = (uf[i].copy(), log.error_n[i], j)
-                uf[i] = next_feedforward(p.law, guards[i], *memory[i])
+                good = last_good[i] = (uf[i].copy(), log.error_n[i], j)
+                uf[i] = next_feedforward(p.law, guards[i], *good)
         else:  # never learn from a damaged grasp: a shorter step from the last good one
             failed_in_a_row += 1
-            for i, p in enumerate(plans):
-                if memory[i] is not None:
-                    uf[i] = next_feedforward(p.law, guards[i], *memory[i])
+            for i, (p, held) in enumerate(zip(plans, last_good, strict=True)):
+                if held is not None:
+                    uf[i] = next_feedforward(p.law, guards[i], *held)
         why = _should_stop(config, guards, norms, failed_in_a_row)
         if why and j < k_last:
             stop(why)

@@ -315,7 +315,9 @@ def study(
     hand's limits (``constrained``: :func:`graspilc.tuning.constrained`).
     """
     P = lti.make_tf(plant_num, plant_den, dt)
-    d = design(P, target_from_poles(poles_s, dt, delay), invert=law == "paper")
+    # only 1/T itself needs the plant invertible: the zero-phase inverse takes T keeping a zero
+    invert = law == "paper" and inverse == "exact"
+    d = design(P, target_from_poles(poles_s, dt, delay), invert=invert)
     r = force_reference(reference_n, n_samples, dt, rise_s)
     learning = None
     if law == "paper":

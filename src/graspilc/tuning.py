@@ -51,6 +51,7 @@ import numpy.typing as npt
 from graspilc import ilc, lti, sysid
 from graspilc.convergence import closed_loop, predict, scaled_plant
 from graspilc.errors import DesignError
+from graspilc.youla import UNIT_CIRCLE_MARGIN
 
 if TYPE_CHECKING:
     from graspilc.hands.base import SafetyLimits
@@ -531,6 +532,8 @@ def design_learning(
         else [None if decay_from is None else int(decay_from)]
     )
     inverse_options = list(INVERSES) if inverse == "auto" else [inverse]
+    if inverse == "auto" and lti.outside_unit_circle(lti.parts(L)[1], UNIT_CIRCLE_MARGIN).size:
+        inverse_options = ["zero-phase"]  # T keeps a zero 1/T cannot invert: only ZPETC runs
     forced = cutoff_hz != "auto" and decay_from != "auto" and inverse != "auto"
     cands = []
     for inv in inverse_options:

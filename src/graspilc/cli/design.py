@@ -205,7 +205,8 @@ def design(
             )
         check_choice("--law", law, LAWS)
         check_choice("--inverse", inverse, ("auto", *INVERSES))
-        d = build(P, T, Co, invert=law == "paper")
+        # only 1/T itself needs the plant invertible: the zero-phase inverse takes a kept zero
+        d = build(P, T, Co, invert=law == "paper" and inverse == "exact")
         out = d.as_dict()
         from graspilc import tuning
         from graspilc.loop import force_reference
