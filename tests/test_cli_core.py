@@ -59,7 +59,7 @@ def test_design_json_has_the_documented_keys_and_numbers():
 
 
 def test_design_bad_input_exits_2_with_error_on_stderr():
-    result = runner.invoke(app, ["design", "--plant-num", "1,1.5", "--json"])
+    result = runner.invoke(app, ["design", "--plant-num", "1,1.5", "--inverse", "exact", "--json"])
     assert result.exit_code == 2
     assert "zero on or outside the unit circle" in result.stderr
     assert result.stdout == ""

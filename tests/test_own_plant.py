@@ -97,8 +97,11 @@ def test_a_toml_plant_with_delay_and_its_refusals(tmp_path):
 
 
 def test_design_and_simulate_norm_optimal_on_a_non_minimum_phase_plant():
-    refused = runner.invoke(app, ["design", *NMP])
+    refused = runner.invoke(app, ["design", *NMP, "--inverse", "exact"])
     assert refused.exit_code == 2 and "--law norm-optimal" in refused.output
+    paper = _json(["design", *NMP])  # the paper's law: T keeps the zero, ZPETC inverts it
+    assert pytest.approx(1.8) in paper["T"]["zeros"]
+    assert paper["learning"]["choice"]["inverse"] == "zero-phase"
     out = _json(["design", *NMP, "--law", "norm-optimal"])
     assert [complex(z) for z in out["prediction"]["kept_zeros"]] == [pytest.approx(1.8)]
     nominal = out["prediction"]["plants"][0]

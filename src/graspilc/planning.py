@@ -24,7 +24,7 @@ import numpy.typing as npt
 from graspilc import carryover, ilc, loop, sysid, tuning, youla
 from graspilc.config import CampaignConfig
 from graspilc.errors import DesignError, HandError, IdentificationError
-from graspilc.hands.base import FINGERS, Hand
+from graspilc.hands.base import FINGERS, Hand, SafetyLimits
 from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.progress import Job, Sink
 from graspilc.seeds import object_key, trial_seed
@@ -44,6 +44,8 @@ __all__ = [
     "law_settings",
     "make_law",
     "learning_design",
+    "FORCE_MARGIN",
+    "constrained",
     "FingerPlan",
     "plant_delay",
     "design_finger",
@@ -299,6 +301,28 @@ def learning_design(
     return ld.as_dict()
 
 
+FORCE_MARGIN = 0.9
+"""The learned feedforward may ask for this fraction of the board's force reflex at most."""
+
+
+def constrained(
+    law: ilc.Law, d: youla.Design, reference: Array, limits: SafetyLimits, contact_deg: float
+) -> ilc.ConstrainedLaw:
+    """``law`` with every update projected onto the hand's limits (:class:`ConstrainedLaw`):
+    no command below contact nor past the servo's range, the hand's slew limit, and a
+    force below :data:`FORCE_MARGIN` of its reflex.
+
+    The design's period is the hand's; ``contact_deg`` is where the finger touches.
+    """
+    lim = ilc.GraspLimits(
+        command_min_deg=0.0,
+        command_max_deg=limits.max_deg - contact_deg,
+        slew_deg=limits.max_slew_deg_per_s * d.dt,
+        force_max_n=FORCE_MARGIN * limits.force_limit_n,
+    )
+    return ilc.ConstrainedLaw(law, d.T, d.C, tuning.command_map(d.P, d.C), reference, lim)
+
+
 @dataclass
 class FingerPlan:
     """What one finger needs during its learning runs."""
@@ -493,7 +517,7 @@ def plan_object(
         contact = models[f].contact_deg
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
         if config.constrained:
-            law = tuning.constrained(law, d, r_f, hand.limits, contact)
+            law = constrained(law, d, r_f, hand.limits, contact)
         plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp, warm))
     r = np.array(
         [

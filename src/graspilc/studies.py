@@ -312,7 +312,7 @@ def study(
 
     As a campaign's defaults, each run has the divergence guard (``use_guard``), which
     also halves the step after a faulted trial, and every update is projected onto the
-    hand's limits (``constrained``: :func:`graspilc.tuning.constrained`).
+    hand's limits (``constrained``: :func:`graspilc.planning.constrained`).
     """
     P = lti.make_tf(plant_num, plant_den, dt)
     # only 1/T itself needs the plant invertible: the zero-phase inverse takes T keeping a zero
@@ -356,9 +356,9 @@ def study(
             step_weight=step_weight,
         )
     if constrained:
-        from graspilc import tuning
+        from graspilc.planning import constrained as within_limits
 
-        the_law = tuning.constrained(the_law, d, r, DEFAULT_LIMITS, CONTACT_DEG)
+        the_law = within_limits(the_law, d, r, DEFAULT_LIMITS, CONTACT_DEG)
     result = monte_carlo(
         d.P,
         d.C,

@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import control
 import numpy as np
@@ -52,10 +52,6 @@ from graspilc import ilc, lti, sysid
 from graspilc.convergence import closed_loop, predict, scaled_plant
 from graspilc.errors import DesignError
 from graspilc.youla import UNIT_CIRCLE_MARGIN
-
-if TYPE_CHECKING:
-    from graspilc.hands.base import SafetyLimits
-    from graspilc.youla import Design
 
 __all__ = [
     "CUTOFFS_HZ",
@@ -72,8 +68,6 @@ __all__ = [
     "LearningDesign",
     "learning_law",
     "design_learning",
-    "constrained",
-    "FORCE_MARGIN",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -369,28 +363,6 @@ def learning_law(
     num, den, _ = lti.parts(L)
     T = lti.make_tf(den, num, dt)
     return ilc.LearningLaw(ilc.zero_phase_inverse(T), D, gain, decay_from=decay_from)
-
-
-FORCE_MARGIN = 0.9
-"""The learned feedforward may ask for this fraction of the board's force reflex at most."""
-
-
-def constrained(
-    law: ilc.Law, d: Design, reference: Array, limits: SafetyLimits, contact_deg: float
-) -> ilc.ConstrainedLaw:
-    """``law`` with every update projected onto the hand's limits (:class:`ConstrainedLaw`):
-    no command below contact nor past the servo's range, the hand's slew limit, and a
-    force below :data:`FORCE_MARGIN` of its reflex.
-
-    The design's period is the hand's; ``contact_deg`` is where the finger touches.
-    """
-    lim = ilc.GraspLimits(
-        command_min_deg=0.0,
-        command_max_deg=limits.max_deg - contact_deg,
-        slew_deg=limits.max_slew_deg_per_s * d.dt,
-        force_max_n=FORCE_MARGIN * limits.force_limit_n,
-    )
-    return ilc.ConstrainedLaw(law, d.T, d.C, command_map(d.P, d.C), reference, lim)
 
 
 def command_map(
