@@ -40,3 +40,47 @@ def test_defaults_never_end_above_iteration_0_and_say_why_they_miss(name):
     else:  # the prediction misses (the warning's threshold: 1.25x), and it says why
         assert measured > 1.25 * predicted
         assert any("rises above the prediction" in w and cause in w for w in res.warnings())
+
+
+def _design(num, den):
+    from graspilc import tuning
+    from graspilc.lti import make_tf
+    from graspilc.objects import force_reference
+    from graspilc.youla import design, target_from_poles
+
+    d = design(make_tf(num, den, 0.0568), target_from_poles([-3, -3], 0.0568, 1), invert=False)
+    r = force_reference(10.0, 90, 0.0568, 0.5)
+    ld = tuning.design_learning(
+        d.P, d.C, d.L, r, noise_std_n=0.05, uncertainty=tuning.stated_uncertainty(0.3)
+    )
+    return d, ld.law(d.L), r
+
+
+def test_the_design_is_tried_on_the_model_hand_and_says_where_it_misses():
+    from graspilc.studies import model_hand_check
+
+    d, law, r = _design((0.7902, 0.6208), PAPER_DEN)
+    check = model_hand_check(d, law, r, 0.3, 6, 0.05)
+    nominal = check["plants"][0]
+    assert [x["plant_gain"] for x in check["plants"]] == [1.0, 0.7, 1.3]
+    # on the paper's plant the linear prediction is what the model hand does
+    assert nominal["simulated_converged_n"] < 1.25 * nominal["predicted_converged_n"]
+    assert nominal["simulated_converged_n"] < 0.1 * nominal["simulated_initial_n"]
+    d, law, r = _design((0.5, 0.4), (1.0, -1.6674, 0.9025))
+    check = model_hand_check(d, law, r, 0.3, 6, 0.05)
+    nominal = check["plants"][0]
+    assert nominal["simulated_converged_n"] > 1.25 * nominal["predicted_converged_n"]
+    assert check["warning"] and "lightly damped pole" in check["warning"]
+    assert nominal["faulted_trials"] == 0  # held below the reflex by the projection
+
+
+def test_design_prints_the_model_hand_next_to_the_prediction():
+    from typer.testing import CliRunner
+
+    from graspilc.cli import app
+
+    res = CliRunner().invoke(app, ["design", "--plant-num", "0.5,0.4", "--plant-den",
+                                   "1,-1.6674,0.9025"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "on the model-based hand" in res.stdout
+    assert "lightly damped pole" in res.stderr

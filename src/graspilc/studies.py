@@ -34,7 +34,7 @@ from graspilc.ilc import ConstrainedLaw, Law, LawName, lowpass, make_law
 from graspilc.objects import RISE_S, force_reference
 from graspilc.youla import closed_loop_maps, design, target_from_poles
 
-__all__ = ["StudyResult", "monte_carlo", "study"]
+__all__ = ["StudyResult", "model_hand_check", "monte_carlo", "study"]
 
 Array = npt.NDArray[np.float64]
 
@@ -375,6 +375,79 @@ def study(
     )
     causes = (*plant_causes(d, servo_resolution_deg), *result.causes)
     return replace(result, learning=learning, causes=causes)
+
+
+MODEL_HAND_RUNS = 4
+"""Runs per plant gain of :func:`model_hand_check`."""
+
+
+def model_hand_check(
+    d: Any,
+    law: Law,
+    reference: npt.ArrayLike,
+    gain_error: float,
+    iterations: int,
+    noise_std_n: float,
+    converged_from: int = 3,
+    servo_resolution_deg: float = 0.1,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """The learning design tried on the model-based hand, where the linear prediction
+    leaves things out: servo steps, the hand's limits and reflex, contact detection.
+
+    :data:`MODEL_HAND_RUNS` runs of the design's law (projected onto the hand's limits,
+    with the campaign's guard) at the plant gains ``1, 1 - gain_error, 1 + gain_error``;
+    per gain the simulated and the linearly predicted converged error (mean of
+    iterations ``converged_from``..K, both from the simulated first grasp), and a warning
+    naming the causes where the simulation is above 1.25x the prediction.
+    """
+    from graspilc.planning import constrained as within_limits
+
+    r = np.asarray(reference, dtype=float)
+    limited = within_limits(law, d, r, DEFAULT_LIMITS, CONTACT_DEG)
+    rows: list[dict[str, Any]] = []
+    for g in dict.fromkeys((1.0, 1.0 - gain_error, 1.0 + gain_error)):
+        res = monte_carlo(
+            d.P,
+            d.C,
+            limited,
+            r,
+            runs=MODEL_HAND_RUNS,
+            iterations=iterations,
+            seed=seed,
+            plant_gain=g,
+            guard=DivergenceGuard(growth=_campaign_growth()),
+            noise_std_n=noise_std_n,
+            servo_resolution_deg=servo_resolution_deg,
+        )
+        mean = res.error_norms.mean(axis=0)
+        k = min(converged_from, iterations)
+        rows.append(
+            {
+                "plant_gain": g,
+                "simulated_initial_n": float(mean[0]),
+                "simulated_converged_n": float(mean[k:].mean()),
+                "predicted_converged_n": float(res.predicted_error_norms[k:].mean()),
+                "faulted_trials": int(res.faulted.sum()),
+                "guard_stopped_runs": int(res.guard_tripped.sum()),
+                "causes": list(res.causes),
+            }
+        )
+    plant = plant_causes(d, servo_resolution_deg)
+    off = [x for x in rows if x["simulated_converged_n"] > 1.25 * x["predicted_converged_n"]]
+    warning = None
+    if off:
+        worst = max(off, key=lambda x: x["simulated_converged_n"] / x["predicted_converged_n"])
+        sim, lin = worst["simulated_converged_n"], worst["predicted_converged_n"]
+        warning = (
+            f"on the model-based hand the design converges to {sim:.3g} N at plant gain "
+            f"{worst['plant_gain']:.2g}, {sim / lin:.1f}x its linear prediction ({lin:.3g} N): "
+            + (
+                "; ".join([*plant, *worst["causes"]])
+                or "servo steps, limits or the reflex, which the prediction leaves out"
+            )
+        )
+    return {"runs": MODEL_HAND_RUNS, "plants": rows, "plant_causes": plant, "warning": warning}
 
 
 def _campaign_growth() -> float:

@@ -238,6 +238,11 @@ def design(
             effort_price=effort_price,
         )
         out["learning"] = ld.as_dict()
+        from graspilc.studies import model_hand_check
+
+        out["model_hand"] = model_hand_check(
+            d, ld.law(d.L), r, gain_error, iterations, noise_n, converged_from=min(3, iterations)
+        )
         if reduce is not None:
             red = reduce_controller(d, reduce)
             out["C_reduced"] = tf_dict(red.C) | {
@@ -301,6 +306,21 @@ def design(
             )
         console.print(table)
     print_learning(learning)
+    check = out["model_hand"]
+    rows = check["plants"]
+    console.print(
+        f"on the model-based hand (servo steps, limits, reflex, contact detection; "
+        f"{check['runs']} runs per gain): converged "
+        + " / ".join(f"{x['simulated_converged_n']:.3g}" for x in rows)
+        + " N at plant gain "
+        + " / ".join(f"{x['plant_gain']:.2g}" for x in rows)
+        + ", linear prediction "
+        + " / ".join(f"{x['predicted_converged_n']:.3g}" for x in rows)
+        + " N",
+        highlight=False,
+    )
+    if check["warning"]:
+        err_console.print(f"[bold yellow]warning:[/] {escape(check['warning'])}")
 
 
 def simulate(
