@@ -84,3 +84,48 @@ def test_design_prints_the_model_hand_next_to_the_prediction():
     assert res.exit_code == 0, res.output
     assert "on the model-based hand" in res.stdout
     assert "lightly damped pole" in res.stderr
+
+
+@pytest.mark.parametrize("name", ["lightly damped", "high gain"])
+def test_identification_steps_smaller_where_the_reflex_trips(name):
+    from graspilc import loop
+    from graspilc.errors import ReflexError
+    from graspilc.hands.lti import LtiHand
+    from graspilc.lti import make_tf
+
+    num, den, _ = PLANTS[name]
+    P = make_tf(num, den, 0.0568)
+
+    def hand():
+        return LtiHand(P, seed=0, noise_std_n=0.05, servo_resolution_deg=0.1)
+
+    with pytest.raises(ReflexError, match="FORCE_LIMIT"):
+        loop.identification_grasp(hand(), [0], seed=1, max_force_n=12.0)
+    _, y, _ = loop.identification_grasp(hand(), [0], seed=1, max_force_n=12.0, scale=0.5)
+    assert 0.5 * 12.0 < y.max() < 18.0  # it still reaches the learning's range
+
+
+@pytest.mark.parametrize("name", ["lightly damped", "high gain"])
+def test_a_campaign_on_your_own_plant_identifies_and_learns_below_the_reflex(name, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from graspilc.cli import app
+
+    num, den, _ = PLANTS[name]
+    res = CliRunner().invoke(
+        app,
+        ["run", "--backend", "lti", f"--plant-num={','.join(map(str, num))}",
+         f"--plant-den={','.join(map(str, den))}", "--object", "spool", "--runs", "2",
+         "--iterations", "4", "--store", str(tmp_path / "s.sqlite"), "--json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    spool = json.loads(res.stdout)["objects"]["spool"]
+    assert not spool["refused"]
+    its = spool["iterations"]
+    assert all(it["failed"] == 0 for it in its)
+    assert its[-1]["error_norm_mean"] < 0.5 * its[0]["error_norm_mean"]
+    warnings = spool["fingers"]["thumb"]["warnings"]
+    if name == "lightly damped":
+        assert any("lightly damped pole" in w for w in warnings)

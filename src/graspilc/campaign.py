@@ -469,13 +469,19 @@ def grasp_causes(
     good = [it for it in grasps if it.status == "ok"]
     m = store.model(cid, obj, finger)
     top = SafetyLimits().max_deg - m.contact_deg if m is not None else float("inf")
-    return named_causes(
+    causes = named_causes(
         [it.force for it in good],
         [it.servo for it in good],
         [float(it["error_norm_mean"]) for it in iterations if it["runs"]],
         [it.note for it in grasps if it.status != "ok"],
         top,
     )
+    d = store.design(cid, obj, finger)
+    if m is None or d is None:
+        return causes
+    from graspilc.studies import cancelled_light_poles
+
+    return cancelled_light_poles(make_tf(m.num, m.den, m.dt), make_tf(*d.C, d.dt)) + causes
 
 
 def summary(store: Store, cid: int) -> dict[str, Any]:

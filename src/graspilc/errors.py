@@ -47,6 +47,10 @@ class HandError(GraspilcError, RuntimeError):
     """A hand backend failed: a fault, a lost connection, a safety limit."""
 
 
+class ReflexError(HandError):
+    """The board's force reflex stopped a finger: the command asked for too much force."""
+
+
 class ProtocolError(HandError, ValueError):
     """Bytes on the serial line do not form a valid frame or message."""
 

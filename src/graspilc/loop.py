@@ -21,7 +21,7 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from graspilc.errors import DataError, HandError
+from graspilc.errors import DataError, HandError, ReflexError
 from graspilc.hands.base import Fault, Hand, Reading
 from graspilc.lti import DiscreteFilter
 from graspilc.objects import (
@@ -368,6 +368,7 @@ def next_level(
     cap_n: float,
     rising: bool,
     rng: np.random.Generator,
+    scale: float = 1.0,
 ) -> tuple[float, bool]:
     """The next level of the identification input (degrees past contact).
 
@@ -381,6 +382,7 @@ def next_level(
     :data:`MAX_LEVEL_DEG`. The up-and-down steps are what show the
     plant's poles (a rising staircase alone identifies the DC gain well and the poles
     poorly: on the paper's plant with 0.15 N of noise, pole errors up to 0.17 against 0.03).
+    ``scale`` shrinks every step (a repeated experiment after the force reflex tripped).
 
     Returns
     -------
@@ -391,19 +393,27 @@ def next_level(
     """
     factor = rng.uniform(0.5, 1.5)
     rise = force_n - threshold_n
+    least, most = scale * STEP_MIN_DEG, scale * STEP_MAX_DEG
     if level_deg <= 0.0 or rise <= 0.0:
-        return min(level_deg + STEP_MAX_DEG, MAX_LEVEL_DEG), True
+        return min(level_deg + most, MAX_LEVEL_DEG), True
     gain = rise / level_deg  # N per degree seen so far
     if rising:
-        step = float(np.clip(factor * 0.25 * (cap_n - force_n) / gain, STEP_MIN_DEG, STEP_MAX_DEG))
+        step = float(np.clip(factor * 0.25 * (cap_n - force_n) / gain, least, most))
         if force_n + step * gain < cap_n:
             return min(level_deg + step, MAX_LEVEL_DEG), True
-    step = max(factor * SWING_FRACTION * cap_n / gain, STEP_MIN_DEG)
+    step = max(scale * factor * SWING_FRACTION * cap_n / gain, least)
     lo, hi = BAND[0] * cap_n, BAND[1] * cap_n
     sign = 1.0 if rng.uniform() < 0.5 else -1.0
     if not lo <= force_n + sign * step * gain <= hi:
         sign = -sign
     return float(np.clip(level_deg + sign * step, 0.0, MAX_LEVEL_DEG)), False
+
+
+def _raise_faults(reading: Reading) -> None:
+    """An identification grasp stops at the first fault, the reflex told apart."""
+    if reading.faults:
+        kind = ReflexError if reading.faults & Fault.FORCE_LIMIT else HandError
+        raise kind(f"the hand reported {reading.faults.names} during identification")
 
 
 def identification_grasp(
@@ -413,11 +423,13 @@ def identification_grasp(
     n_samples: int = 90,
     threshold_n: float = 0.2,
     max_force_n: npt.ArrayLike = 12.0,
+    scale: float = 1.0,
 ) -> tuple[Array, Array, Array]:
     """The identification grasp on any hand, trimmed to contact, for each finger.
 
-    A slow approach (10 deg/s) finds each finger's contact position; then, from an open
-    hand, a plain position command goes to 2 degrees short of contact, waits, and plays
+    A slow approach (10 deg/s, times ``scale``) finds each finger's contact position;
+    then, from an open hand, a plain position command goes to 2 degrees short of contact,
+    waits, and plays
     steps relative to contact, held 3-7 samples (:data:`HOLD_SAMPLES`), each chosen by
     :func:`next_level` from the force so far: a staircase rising from contact towards
     ``max_force_n`` (the paper's closing grasp), then steps up and down that keep the force
@@ -426,7 +438,16 @@ def identification_grasp(
     drives the sensor into saturation or the board into its force reflex. Each finger's
     log is kept from its first sample
     above ``threshold_n`` on (:func:`graspilc.sysid.trim_to_contact`), cut to the
-    shortest so that the arrays stack.
+    shortest so that the arrays stack. ``scale`` (at most 1) shrinks the approach's speed
+    and every step, for a stiff or lightly damped finger whose overshoot tripped the force
+    reflex.
+
+    Raises
+    ------
+    ReflexError
+        The force reflex tripped (a stiffer or less damped finger than the steps allow).
+    HandError
+        Any other fault.
 
     Returns
     -------
@@ -439,10 +460,9 @@ def identification_grasp(
     """
     idx = np.asarray(fingers, dtype=int)
     contact, touched = approach(
-        hand, idx, threshold_n, speed_deg_per_s=10.0, first=hand.reset(seed)
+        hand, idx, threshold_n, speed_deg_per_s=10.0 * scale, first=hand.reset(seed)
     )
-    if touched.faults:
-        raise HandError(f"the hand reported {touched.faults.names} during identification")
+    _raise_faults(touched)
     start = contact - 2.0
     lead = np.linspace(hand.limits.open_deg, start, 8)
     n_lead = lead.shape[0] + 10
@@ -461,8 +481,7 @@ def identification_grasp(
     lo, hi = HOLD_SAMPLES
     for k in range(plan.shape[1]):
         force[:, k] = reading.force_n[idx]
-        if reading.faults:
-            raise HandError(f"the hand reported {reading.faults.names} during identification")
+        _raise_faults(reading)
         j = k - n_lead  # sample of the staircase
         for i in range(idx.size):
             if j < 0:
@@ -471,15 +490,14 @@ def identification_grasp(
             if hold[i] == 0 or over:
                 keep_rising = rising[i] and not over and j < RISE_FRACTION * n_samples
                 level[i], rising[i] = next_level(
-                    level[i], force[i, k], threshold_n, cap[i], bool(keep_rising), rng
+                    level[i], force[i, k], threshold_n, cap[i], bool(keep_rising), rng, scale
                 )
                 hold[i] = int(rng.integers(lo, hi + 1))
             hold[i] -= 1
             plan[i, k:] = contact[i] + level[i]
         command[idx] = plan[:, k]
         reading = hand.step(command)
-    if reading.faults:
-        raise HandError(f"the hand reported {reading.faults.names} during identification")
+    _raise_faults(reading)
     logs = [trim_to_contact(plan[i], force[i], threshold_n) for i in range(idx.size)]
     m = min(y.size for _, y, _ in logs)
     u = np.array([ur[:m] + plan[i, k0] - contact[i] for i, (ur, _, k0) in enumerate(logs)])

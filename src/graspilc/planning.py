@@ -23,7 +23,7 @@ import numpy.typing as npt
 
 from graspilc import carryover, ilc, loop, sysid, tuning, youla
 from graspilc.config import CampaignConfig
-from graspilc.errors import DesignError, HandError, IdentificationError
+from graspilc.errors import DesignError, HandError, IdentificationError, ReflexError
 from graspilc.hands.base import FINGERS, Hand, SafetyLimits
 from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.progress import Job, Sink
@@ -89,22 +89,33 @@ def reference_n(config: CampaignConfig, object_name: str, finger: str) -> float:
 
 
 def _grasp(
-    hand: Hand, fingers: list[int], config: CampaignConfig, seed: int, reference_n: Array
-) -> tuple[Array, Array, Array]:
-    """One identification grasp; a damaged one is repeated, like a damaged learning grasp."""
+    hand: Hand,
+    fingers: list[int],
+    config: CampaignConfig,
+    seed: int,
+    reference_n: Array,
+    scale: float = 1.0,
+) -> tuple[tuple[Array, Array, Array], float]:
+    """One identification grasp and the step scale it took; a damaged one is repeated,
+    like a damaged learning grasp, with steps half as large where the force reflex
+    tripped (a finger stiffer or less damped than the steps allow)."""
     for attempt in range(MAX_FAILED_IN_A_ROW):
         try:
-            return loop.identification_grasp(
+            log = loop.identification_grasp(
                 hand,
                 fingers,
                 trial_seed(seed, attempt),
                 n_samples=IDENT_SAMPLES,
                 threshold_n=config.contact_threshold_n,
                 max_force_n=np.minimum(1.2 * reference_n, 0.9 * hand.limits.force_limit_n),
+                scale=scale,
             )
-        except HandError:
+            return log, scale
+        except HandError as exc:
             if attempt == MAX_FAILED_IN_A_ROW - 1:
                 raise
+            if isinstance(exc, ReflexError):
+                scale *= 0.5
     raise AssertionError("unreachable")
 
 
@@ -176,7 +187,8 @@ def identify(
     else its first with only an outside zero (whose design is refused with the advice of
     another law), or gets the problems of every attempt as its reason.
     """
-    grasps = [_grasp(hand, fingers, config, trial_seed(seed, 0), reference_n)]
+    first, scale = _grasp(hand, fingers, config, trial_seed(seed, 0), reference_n)
+    grasps = [first]
     Found = tuple[sysid.ArxModel, dict[str, float], int]
     best: list[Found | None] = [None] * len(fingers)
     inverse_only: list[Found | None] = [None] * len(fingers)  # kept if nothing better
@@ -184,7 +196,10 @@ def identify(
     for attempt in range(IDENT_ATTEMPTS):
         if all(b is not None for b in best):
             break
-        grasps.append(_grasp(hand, fingers, config, trial_seed(seed, attempt + 1), reference_n))
+        log, scale = _grasp(
+            hand, fingers, config, trial_seed(seed, attempt + 1), reference_n, scale
+        )
+        grasps.append(log)
         (u, y, _), (u_val, y_val, _) = grasps[attempt], grasps[attempt + 1]
         for i in range(len(fingers)):
             if best[i] is not None:

@@ -34,7 +34,7 @@ from graspilc.ilc import ConstrainedLaw, Law, LawName, lowpass, make_law
 from graspilc.objects import RISE_S, force_reference
 from graspilc.youla import closed_loop_maps, design, target_from_poles
 
-__all__ = ["StudyResult", "model_hand_check", "monte_carlo", "study"]
+__all__ = ["StudyResult", "cancelled_light_poles", "model_hand_check", "monte_carlo", "study"]
 
 Array = npt.NDArray[np.float64]
 
@@ -467,6 +467,28 @@ LIGHT_DAMPING = 0.5
 """A plant pole with a damping ratio below this that C cancels is named."""
 
 
+def cancelled_light_poles(P: control.TransferFunction, C: control.TransferFunction) -> list[str]:
+    """The lightly damped poles of P (damping ratio below :data:`LIGHT_DAMPING`) that C
+    cancels, in words: the Youla design puts the plant's poles into C's zeros, so they
+    stay in the response to the start state."""
+    out = []
+    dt = float(P.dt)
+    zeros_c = lti.roots(lti.parts(C)[0])
+    for p in lti.roots(lti.parts(P)[1]):
+        if p.imag < 0 or abs(p) < 1e-9 or not np.any(np.abs(zeros_c - p) < 1e-6):
+            continue
+        s_ = np.log(complex(p)) / dt
+        zeta = -s_.real / abs(s_)
+        if zeta < LIGHT_DAMPING:
+            out.append(
+                f"C cancels the plant's lightly damped pole at z = {np.round(p, 3)} (damping "
+                f"ratio {zeta:.2f} at {abs(s_.imag) / (2 * math.pi):.2g} Hz): the start of each "
+                "grasp, which contact detection makes different every time, rings with the "
+                "plant's own damping, which neither C nor learning adds to"
+            )
+    return out
+
+
 def plant_causes(d: Any, servo_resolution_deg: float) -> list[str]:
     """What in the plant the linear prediction leaves out: a servo step worth more than
     :data:`STEP_FORCE_N` of force, a controller that rings (it cancels a plant zero
@@ -488,18 +510,5 @@ def plant_causes(d: Any, servo_resolution_deg: float) -> list[str]:
             "so its command rings at the Nyquist frequency, where the hand is not linear (no "
             "force below contact, servo steps): the linear prediction does not hold there"
         )
-    dt = float(d.P.dt)
-    zeros_c = lti.roots(lti.parts(d.C)[0])
-    for p in lti.roots(lti.parts(d.P)[1]):
-        if p.imag < 0 or abs(p) < 1e-9 or not np.any(np.abs(zeros_c - p) < 1e-6):
-            continue
-        s_ = np.log(complex(p)) / dt
-        zeta = -s_.real / abs(s_)
-        if zeta < LIGHT_DAMPING:
-            out.append(
-                f"C cancels the plant's lightly damped pole at z = {np.round(p, 3)} (damping "
-                f"ratio {zeta:.2f} at {abs(s_.imag) / (2 * math.pi):.2g} Hz): the start of each "
-                "grasp, which contact detection makes different every time, rings with the "
-                "plant's own damping, which neither C nor learning adds to"
-            )
+    out.extend(cancelled_light_poles(d.P, d.C))
     return out
