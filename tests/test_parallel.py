@@ -266,3 +266,29 @@ def test_the_state_a_worker_records_with_each_grasp_holds_that_grasps_norms_alon
         norms = guards[0]["norms"]
         assert len(norms) == j + 1
         assert norms[-1] == pytest.approx(float(np.linalg.norm(records[0].error)))
+
+
+EARLY = """
+import multiprocessing.forkserver as fs, os
+from graspilc import parallel
+parallel.start_workers_early()
+started = fs._forkserver._forkserver_pid
+with open(f"/proc/{started}/environ", "rb") as f:
+    env = dict(kv.split(b"=", 1) for kv in f.read().split(b"\\0") if b"=" in kv)
+with parallel.open_pool(2) as pool:
+    worker = pool.executor.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
+print(started == fs._forkserver._forkserver_pid, env.get(b"OPENBLAS_NUM_THREADS"), worker,
+      os.environ.get("OPENBLAS_NUM_THREADS"))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="a forkserver and /proc")
+def test_workers_started_early_are_the_pools_with_one_blas_thread():
+    env = {k: v for k, v in os.environ.items() if k not in parallel.ONE_THREAD}
+    out = subprocess.run(
+        [sys.executable, "-c", EARLY], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert out.returncode == 0, out.stderr
+    # the pool forks from the server started early, which (and so every worker) has one
+    # BLAS thread, while this process keeps its own environment
+    assert out.stdout.split() == ["True", "b'1'", "1", "None"]

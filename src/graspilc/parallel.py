@@ -29,7 +29,14 @@ from importlib import metadata
 
 from graspilc.errors import ConfigError
 
-__all__ = ["CONNECT_TIMEOUT_S", "Pool", "available_cores", "versions", "open_pool"]
+__all__ = [
+    "CONNECT_TIMEOUT_S",
+    "Pool",
+    "available_cores",
+    "versions",
+    "open_pool",
+    "start_workers_early",
+]
 
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 """Environment of a local worker: one thread of BLAS and OpenMP (as Dask's workers get)."""
@@ -130,6 +137,46 @@ def _exit_with(campaign_pid: int) -> None:
         time.sleep(PARENT_POLL_S)
 
 
+PRELOAD = ["graspilc.campaign"]
+"""What the forkserver imports once for every local worker it forks."""
+
+
+def _has_forkserver() -> bool:
+    return "forkserver" in multiprocessing.get_all_start_methods()
+
+
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    """:data:`ONE_THREAD` in this process's environment, for the processes started here."""
+    saved = {k: os.environ.get(k) for k in ONE_THREAD}
+    os.environ.update(ONE_THREAD)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def start_workers_early() -> None:
+    """Start the forkserver that local workers are forked from, now and in the background.
+
+    Its import of graspilc (about 2 s: python-control, SciPy, MuJoCo) then runs on
+    another core beside this process's own, instead of after it when :func:`open_pool`
+    asks for workers; a campaign on one core or a cluster never uses it (it ends with
+    this process). Without a forkserver (not on Linux), nothing.
+    """
+    if not _has_forkserver():
+        return
+    from multiprocessing import forkserver
+
+    multiprocessing.set_forkserver_preload(PRELOAD)
+    with _one_thread():  # the workers inherit the forkserver's environment
+        forkserver.ensure_running()
+
+
 @contextmanager
 def open_pool(workers: int | None = None, scheduler: str | None = None) -> Iterator[Pool | None]:
     """Worker processes, a Dask cluster, or None for this process alone.
@@ -171,25 +218,17 @@ def open_pool(workers: int | None = None, scheduler: str | None = None) -> Itera
     # threads against the other workers' and made two workers no faster than one. The
     # variables reach the workers at their start (a forkserver that has imported graspilc
     # once, where there is one; spawn elsewhere); this process keeps its own.
-    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    method = "forkserver" if _has_forkserver() else "spawn"
     context = multiprocessing.get_context(method)
     if method == "forkserver":
-        multiprocessing.set_forkserver_preload(["graspilc.campaign"])
-    saved = {k: os.environ.get(k) for k in ONE_THREAD}
-    os.environ.update(ONE_THREAD)
-    executor = ProcessPoolExecutor(
-        n, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)
-    )
-    try:
+        multiprocessing.set_forkserver_preload(PRELOAD)
+    with _one_thread():
+        executor = ProcessPoolExecutor(
+            n, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)
+        )
         # Start every worker now, before the caller starts threads (a progress display).
         for f in [executor.submit(os.getpid) for _ in range(n)]:
             f.result()
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     try:
         yield Pool(executor, n, f"{n} worker processes")
     finally:

@@ -21,6 +21,7 @@ from graspilc.cli.pool import (
     check_pool_options,
     grasp_progress,
     pool_for,
+    start_pool_early,
 )
 
 __all__ = ["floor", "percent_change", "run"]
@@ -124,6 +125,8 @@ def run(
 ) -> None:
     """Run a learning campaign: identify, design, and learn over grasps, for each object."""
     check_pool_options(workers, scheduler)  # first: a wrong address fails in seconds
+    if resume_id is None and not live:  # a resume's backend is in its store
+        start_pool_early(backend, workers, scheduler)
     from rich.table import Table
 
     from graspilc import campaign

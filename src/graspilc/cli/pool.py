@@ -12,7 +12,14 @@ from typing import Any
 from graspilc.cli.options import raise_if_interrupted
 from graspilc.cli.output import err_console, fail
 
-__all__ = ["SCHEDULER_HELP", "WORKERS_HELP", "check_pool_options", "grasp_progress", "pool_for"]
+__all__ = [
+    "SCHEDULER_HELP",
+    "WORKERS_HELP",
+    "check_pool_options",
+    "grasp_progress",
+    "pool_for",
+    "start_pool_early",
+]
 
 WORKERS_HELP = (
     "Worker processes the grasps run in (default: one per core; 1: this process; "
@@ -121,6 +128,17 @@ def grasp_progress(disable: bool) -> tuple[Any, Callable[[str, int, int, int, in
         )
 
     return progress, tick
+
+
+def start_pool_early(backend: str | None, workers: int | None, scheduler: str | None) -> None:
+    """Start the local workers' forkserver before this process's own imports, where the
+    work will go to local workers (:func:`graspilc.parallel.start_workers_early`)."""
+    if scheduler is not None or backend == "serial":
+        return
+    from graspilc.parallel import available_cores, start_workers_early
+
+    if (available_cores() if workers is None else workers) > 1:
+        start_workers_early()
 
 
 def pool_for(backend: str, workers: int | None, scheduler: str | None) -> Any:

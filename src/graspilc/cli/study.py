@@ -14,6 +14,7 @@ from graspilc.cli.pool import (
     check_pool_options,
     grasp_progress,
     pool_for,
+    start_pool_early,
 )
 
 __all__ = ["print_study", "study"]
@@ -33,6 +34,7 @@ def study(
 ) -> None:
     """Tolerance study: the campaign on many builds of the hand; spread, and what moves it."""
     check_pool_options(workers, scheduler)  # first: a wrong address fails in seconds
+    start_pool_early("mujoco", workers, scheduler)
     from graspilc.store import DEFAULT_STORE_PATH, Store
     from graspilc.tolerance import load_spec, prepare, run_study, study_result
 
