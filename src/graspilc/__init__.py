@@ -58,6 +58,7 @@ _EXPORTS: dict[str, str] = {
     # Monte Carlo studies
     "StudyResult": "graspilc.studies",
     "monte_carlo": "graspilc.studies",
+    "model_hand_check": "graspilc.studies",
     "study": "graspilc.studies",
     # hands and their objects
     "FINGERS": "graspilc.objects",
