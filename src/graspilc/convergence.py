@@ -454,8 +454,9 @@ def predict(
                 )
             if j == iterations:
                 break
-            update_key, A, G = updates[j]
-            M, BB = _kept_step(update_key, loop_key, A, G, Tl, W)
+            update = updates[j]
+            M, BB = _kept_step(update, loop_key, Tl, W)
+            G = update.error_map
             mean = M @ mean + G @ e0
             if noisy:  # X_0 = 0: X_1 is the noise alone
                 X = noise_std_n**2 * BB if j == 0 else M @ X @ M.T + noise_std_n**2 * BB
@@ -466,51 +467,61 @@ def predict(
     return out[0] if isinstance(true_loop, control.TransferFunction) else out
 
 
-def _lifted_updates(
-    law: Law, iterations: int, n: int
-) -> list[tuple[tuple[Any, ...] | None, Array, Array]]:
-    """``(key, A_j, G_j)`` of updates 0..iterations-1, lifted from ``law.update`` itself.
+@dataclass(frozen=True)
+class _Update:
+    """One lifted update ``uf' = A uf + G e``; a LearningLaw's is ``G = gain G0`` with G0
+    (and so A - G T and the noise's ``B Bᵀ`` up to the gain) shared by all its gains."""
 
-    A LearningLaw's depend on j only through γ_j, and its feedforward part A (γ_j times
-    a zero error added) not even on that: each distinct one is lifted once, and kept
-    under its key (L, D, γ_j, N) for the next law with the same (a learning design
-    predicts three gain schedules of every D). Other laws have no key.
+    A: Array
+    G0: Array
+    gain: float
+    key: tuple[Any, ...] | None
+    """Where A and G0 are kept (None: a law whose updates are not kept)."""
+
+    @property
+    def error_map(self) -> Array:
+        """G, the update's map from the error."""
+        return self.G0 if self.gain == 1.0 else self.gain * self.G0
+
+
+def _lifted_updates(law: Law, iterations: int, n: int) -> list[_Update]:
+    """The updates 0..iterations-1, lifted from ``law.update`` itself.
+
+    A LearningLaw's, ``D (uf + γ_j L e)``, depend on j only through γ_j, linearly: its A
+    and its G at unit gain are lifted once and kept under the key (L, D, N) for every gain
+    and the next law with the same filters (a learning design predicts three gain
+    schedules of every D). Other laws are lifted update by update, not kept.
     """
     eye, zeros = np.eye(n), np.zeros((n, n))
     if type(law) is not LearningLaw:  # a subclass may update differently
         return [
-            (None, law.update(eye, zeros, j).T, law.update(zeros, eye, j).T)
+            _Update(law.update(eye, zeros, j).T, law.update(zeros, eye, j).T, 1.0, None)
             for j in range(iterations)
         ]
     filters = (_coefficients(law.L), None if law.D is None else _coefficients(law.D))
-    base: tuple[Any, ...] = ("learning law", *filters, law.zero_phase, n)
-    A = _kept((*base, "A"), _lifted_update, law, eye, zeros, 0)
-    out: list[tuple[tuple[Any, ...] | None, Array, Array]] = []
-    for j in range(iterations):
-        key: tuple[Any, ...] = (*base, "G", law.gain_at(j))
-        out.append((key, A, _kept(key, _lifted_update, law, zeros, eye, j)))
-    return out
+    key: tuple[Any, ...] = ("learning law", *filters, law.zero_phase, n)
 
+    def lift(feedforward: Array, error: Array) -> Array:
+        return LearningLaw(law.L, law.D, 1.0, law.zero_phase).update(feedforward, error).T
 
-def _lifted_update(law: Law, feedforward: Array, error: Array, iteration: int) -> Array:
-    return law.update(feedforward, error, iteration).T
+    A = _kept((*key, "A"), lift, eye, zeros)
+    G0 = _kept((*key, "G"), lift, zeros, eye)
+    return [_Update(A, G0, law.gain_at(j), key) for j in range(iterations)]
 
 
 def _kept_step(
-    update_key: tuple[Any, ...] | None,
-    loop_key: tuple[Any, ...],
-    A: Array,
-    G: Array,
-    Tl: Array,
-    W: Array,
+    update: _Update, loop_key: tuple[Any, ...], Tl: Array, W: Array
 ) -> tuple[Array, Array]:
-    """``M = A - G T`` and ``B Bᵀ`` (``B = G W``: how the noise enters) of one update."""
+    """``M = A - G T`` and ``B Bᵀ`` (``B = G W``: how the noise enters) of one update; for a
+    kept update ``G0 T`` and ``B0 B0ᵀ`` are kept per loop and scaled by its gain."""
 
-    def step() -> tuple[Array, Array]:
-        B = G @ W
-        return A - G @ Tl, B @ B.T
+    def unit() -> tuple[Array, Array]:
+        B0 = update.G0 @ W
+        return update.G0 @ Tl, B0 @ B0.T
 
-    return step() if update_key is None else _kept((update_key, loop_key), step)
+    GT, BB = unit() if update.key is None else _kept((update.key, loop_key), unit)
+    g = update.gain
+    return update.A - g * GT, g * g * BB
 
 
 def _coefficients(G: control.TransferFunction) -> tuple[bytes, bytes, float]:
