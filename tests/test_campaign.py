@@ -258,12 +258,12 @@ def test_the_guard_stops_learning_that_stays_worse_than_none(tmp_path):
 
 
 class FaultOnce:
-    """A model-based hand that reports a lost frame during one chosen grasp (or, with
-    ``every_later``, during it and every later one)."""
+    """A model-based hand that reports a fault (a lost frame unless told) during one
+    chosen grasp (or, with ``every_later``, during it and every later one)."""
 
-    def __init__(self, hand, bad_trial: int, every_later: bool = False):
+    def __init__(self, hand, bad_trial: int, every_later: bool = False, fault=Fault.LOST_FRAMES):
         self.hand, self.bad_trial, self.trials = hand, bad_trial, 0
-        self.every_later = every_later
+        self.every_later, self.fault = every_later, fault
 
     def __getattr__(self, name):
         return getattr(self.hand, name)
@@ -281,9 +281,7 @@ class FaultOnce:
     def step(self, servo_deg) -> Reading:
         r = self.hand.step(servo_deg)
         if self.trials == self.bad_trial or (self.every_later and self.trials > self.bad_trial):
-            return Reading(
-                r.time_s, r.force_n, r.servo_deg, r.faults | Fault.LOST_FRAMES, r.sequence
-            )
+            return Reading(r.time_s, r.force_n, r.servo_deg, r.faults | self.fault, r.sequence)
         return r
 
 
@@ -298,13 +296,13 @@ def test_a_damaged_grasp_is_stored_as_failed_and_never_learned_from(tmp_path):
         its = db.iterations(cid)[("spool", "thumb")][0]
     assert [its[j].status for j in range(4)] == ["ok", "failed", "ok", "ok"]
     assert "LOST_FRAMES" in its[1].note
-    # Iteration 2 learns from iteration 0 only, half as far: the update from iteration 0
-    # (zero feedforward) may be what broke grasp 1.
-    assert_allclose(its[2].feedforward, 0.5 * its[1].feedforward, rtol=0, atol=1e-12)
+    # Iteration 2 reuses the feedforward iteration 1 had, learned from iteration 0 only: a
+    # lost frame is the link's doing, so the step is not shortened.
+    assert_array_equal(its[2].feedforward, its[1].feedforward)
     assert np.any(its[1].feedforward != 0)
     with Store(tmp_path / "s.sqlite", create=False) as db:
         state = db.run_state(cid, "spool", "thumb", 0)
-    assert state is not None and state.guard["step_scale"] == 0.5
+    assert state is not None and state.guard["step_scale"] == 1.0
 
 
 def test_a_grasp_that_trips_the_reflex_is_followed_by_a_shorter_step(tmp_path):
@@ -334,8 +332,11 @@ def test_a_grasp_that_trips_the_reflex_is_followed_by_a_shorter_step(tmp_path):
 
 
 def _always_failing(c, o):
-    # the identification's four resets, then iteration 0 ok and every later grasp failing
-    return FaultOnce(campaign.make_hand(c, o), bad_trial=6, every_later=True)
+    # the identification's four resets, then iteration 0 ok and every later grasp stopped
+    # by the reflex
+    return FaultOnce(
+        campaign.make_hand(c, o), bad_trial=6, every_later=True, fault=Fault.FORCE_LIMIT
+    )
 
 
 FAILING = {"backend": "lti", "objects": ["spool"], "runs": 1}
@@ -350,7 +351,7 @@ def test_a_run_stops_after_three_failed_grasps_in_a_row(tmp_path):
         (run,) = db.runs(cid)
         its = list(db.iterations(cid)[("spool", "thumb")][0].values())
     assert [it.status for it in its] == ["ok", "failed", "failed", "failed"]
-    assert all("LOST_FRAMES" in it.note for it in its[1:])
+    assert all(it.note == "faults: FORCE_LIMIT" for it in its[1:])
     for k in (2, 3):
         assert_allclose(its[k].feedforward, 0.5 ** (k - 1) * its[1].feedforward, atol=1e-12)
     assert run.stop_reason is not None
@@ -371,7 +372,7 @@ def test_resume_after_three_failed_grasps_ends_as_the_uninterrupted_run(tmp_path
             cid,
             iterations=8,
             hand_factory=lambda c, o: FaultOnce(
-                campaign.make_hand(c, o), bad_trial=0, every_later=True
+                campaign.make_hand(c, o), bad_trial=0, every_later=True, fault=Fault.FORCE_LIMIT
             ),
         )
         (resumed,) = db.runs(cid)
@@ -389,6 +390,30 @@ def test_resume_after_three_failed_grasps_ends_as_the_uninterrupted_run(tmp_path
     assert n_resumed == n_whole == 4
     for x, y in zip(a, b, strict=True):
         assert_array_equal(x, y)
+
+
+def test_a_resume_after_a_reflex_trip_takes_the_stored_shorter_step(tmp_path):
+    # the reflex at iteration 1 only; stopped there and resumed to 4, the run takes the
+    # half step stored with grasp 1's guard, as the uninterrupted run does
+    def tripping(c, o):
+        return FaultOnce(campaign.make_hand(c, o), bad_trial=6, fault=Fault.FORCE_LIMIT)
+
+    fields = {"backend": "lti", "objects": ["spool"], "runs": 1}
+    stores = {}
+    for name, first in (("split", 1), ("whole", 4)):
+        with Store(tmp_path / f"{name}.sqlite") as db:
+            cfg = make_config(fields | {"iterations": first})
+            cid = db.create_campaign(cfg.model_dump(), seed=cfg.seed)
+            campaign.execute(db, cid, cfg, hand_factory=tripping)
+            if first < 4:
+                campaign.resume(db, cid, iterations=4, hand_factory=tripping)
+            stores[name] = db.iterations(cid)[("spool", "thumb")][0]
+    split, whole = stores["split"], stores["whole"]
+    assert [whole[j].status for j in range(5)] == ["ok", "failed", "ok", "ok", "ok"]
+    assert_allclose(whole[2].feedforward, 0.5 * whole[1].feedforward, rtol=0, atol=1e-12)
+    for j in range(5):
+        assert split[j].status == whole[j].status
+        assert_array_equal(split[j].feedforward, whole[j].feedforward)
 
 
 def test_learning_continues_another_day_from_the_stored_memory(tmp_path):

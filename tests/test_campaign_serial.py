@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose, assert_array_equal
+from numpy.testing import assert_array_equal
 
 from graspilc import campaign
 from graspilc.campaign import make_hand
@@ -65,14 +65,10 @@ def test_damaged_frames_fail_grasps_that_are_never_learned_from(tmp_path):
     for run in grouped.values():
         ok = [j for j in sorted(run) if run[j].status == "ok"]
         for j in sorted(run):
-            good = [g for g in ok if g < j]
-            if run[j].status == "failed" and j + 1 in run and good:
-                # Nothing is learned from a damaged grasp: the next one goes half as far
-                # from the last good grasp's feedforward towards the same update.
-                held = run[good[-1]].feedforward
-                assert_allclose(
-                    run[j + 1].feedforward - held, 0.5 * (run[j].feedforward - held), atol=1e-9
-                )
+            if run[j].status == "failed" and j + 1 in run:
+                # The grasp after a damaged one uses the same feedforward: nothing was
+                # learned, and a lost frame does not shorten the step.
+                assert_array_equal(run[j + 1].feedforward, run[j].feedforward)
         assert ok, "every run keeps some usable grasps"
 
 

@@ -3,9 +3,9 @@
 A learning law that does not converge on the real hand (a plant far from its model)
 lets the error grow from grasp to grasp. :class:`DivergenceGuard` watches each trial's
 error norm, trips after a few consecutive increases, and keeps the feedforward of the
-lowest error seen, which the campaign then uses instead of the law's update. A grasp that
-fails after an update (the force reflex, most often: the update asked for more than the
-hand gives) halves the guard's step: the next grasps go from the last feedforward that
+lowest error seen, which the campaign then uses instead of the law's update. A grasp the
+force reflex stopped after an update (the update asked for more than the hand gives)
+halves the guard's step: the next grasps go from the last feedforward that
 held only part of the way to the law's update (:meth:`DivergenceGuard.back_off`). Its
 state is JSON-ready, so a resumed campaign continues with the same guard.
 :func:`named_causes` says, from the grasps themselves, where the linear prediction of a
@@ -37,9 +37,9 @@ class DivergenceGuard:
     over the previous trial ``patience`` times in a row, or has stayed above the first
     trial's (learning made the grasp worse than not learning) ``patience`` times in a row,
     the guard trips: learning should stop and :attr:`best_feedforward` (lowest error norm
-    seen) be used. Call
-    :meth:`back_off` after a failed grasp: :attr:`step_scale` is the fraction of the
-    law's update the next feedforwards take (:meth:`step`).
+    seen) be used. Call :meth:`back_off` after a grasp the force reflex stopped:
+    :attr:`step_scale` is the fraction of the law's update the next feedforwards take
+    (:meth:`step`).
 
     Parameters
     ----------
@@ -68,7 +68,7 @@ class DivergenceGuard:
         self.backoffs = 0
 
     def back_off(self) -> None:
-        """A grasp failed after an update: halve the step of every later update."""
+        """The reflex stopped a grasp after an update: halve the step of every later update."""
         self.step_scale *= 0.5
         self.backoffs += 1
 

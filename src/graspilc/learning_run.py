@@ -4,8 +4,9 @@ Every grasp drives the fingers of an :class:`~graspilc.planning.ObjectPlan` with
 controllers and the current feedforward (:func:`graspilc.loop.run_trial`, seeded by
 :func:`graspilc.seeds.trial_seed`), goes to the sink with each finger's divergence
 guard, and the laws learn the next feedforward from it; a damaged grasp is never
-learned from, and the grasps after it step only half as far again from the last
-feedforward that held towards the law's update (the update may be what broke it). The
+learned from, and after a grasp the force reflex stopped every later update goes only
+half as far again from the last feedforward that held (the update may have asked for
+that force). The
 same rules decide after a grasp and on a resume what comes next and whether the run
 stops (converged, diverged, or too many failed grasps in a row), so a campaign killed
 between a grasp and its stop record ends as an uninterrupted one would.
@@ -20,7 +21,7 @@ import numpy.typing as npt
 
 from graspilc import divergence, ilc, loop
 from graspilc.config import CampaignConfig
-from graspilc.hands.base import Hand
+from graspilc.hands.base import Fault, Hand
 from graspilc.planning import MAX_FAILED_IN_A_ROW, ObjectPlan
 from graspilc.progress import Job, Sink
 from graspilc.seeds import trial_seed
@@ -110,14 +111,17 @@ def learn(
         status, note = (
             ("ok", "") if log.ok else ("failed", "faults: " + ", ".join(log.faults.names))
         )
+        # the update may have asked for the force that tripped the reflex; a lost frame or
+        # a watchdog is the link's doing, and the next grasp repeats the step
+        reflex = bool(log.faults & Fault.FORCE_LIMIT)
         records, guard_states = [], []
         for i, p in enumerate(plans):
             if log.ok:
                 norm = float(np.linalg.norm(log.error_n[i]))
                 guards[i].observe(norm, uf[i])
                 norms[i].append(norm)
-            elif last_good[i] is not None:  # stored with the grasp, so a resume steps alike
-                guards[i].back_off()
+            elif reflex and last_good[i] is not None:  # stored with the grasp: a resume
+                guards[i].back_off()  # steps alike
             records.append(
                 Iteration(
                     plan.name,
@@ -143,8 +147,8 @@ def learn(
             for i, p in enumerate(plans):
                 good = last_good[i] = (uf[i].copy(), log.error_n[i], j)
                 uf[i] = next_feedforward(p.law, guards[i], *good)
-        else:  # never learn from a damaged grasp: a shorter step from the last good one
-            failed_in_a_row += 1
+        else:  # never learn from a damaged grasp: a step from the last good one (shorter
+            failed_in_a_row += 1  # after the reflex)
             for i, (p, held) in enumerate(zip(plans, last_good, strict=True)):
                 if held is not None:
                     uf[i] = next_feedforward(p.law, guards[i], *held)

@@ -189,7 +189,7 @@ def monte_carlo(
     gains = plant_gain * (1.0 + spread) if plant_error > 0 else np.full(runs, float(plant_gain))
     hands = LtiHandBatch(P, hand_seq.spawn(runs), plant_gain_error=gains, **hand_options)
     # as a campaign (graspilc.learning_run): a guard per run, which also halves the step
-    # after a failed trial; without ``guard`` it never stops a run
+    # after a reflex trip (the model hand's only fault); without ``guard`` it never stops
     template = guard or DivergenceGuard(growth=math.inf)
     guards = [DivergenceGuard(template.growth, template.patience) for _ in range(runs)]
     uf = np.zeros((runs, n))
@@ -311,7 +311,7 @@ def study(
     ``inverse`` and ``effort_price`` go to the learning design (None: its default).
 
     As a campaign's defaults, each run has the divergence guard (``use_guard``), which
-    also halves the step after a faulted trial, and every update is projected onto the
+    also halves the step after the force reflex tripped, and every update is projected onto the
     hand's limits (``constrained``: :func:`graspilc.planning.constrained`).
     """
     P = lti.make_tf(plant_num, plant_den, dt)

@@ -368,7 +368,7 @@ def simulate(
         True,
         "--guard/--no-guard",
         help="Divergence guard, as in campaigns: stop runs whose error keeps growing, and "
-        "halve the step after a faulted trial.",
+        "halve the step after the force reflex tripped.",
     ),
     constrained: bool = typer.Option(
         True,
