@@ -49,6 +49,7 @@ from graspilc.planning import (
 from graspilc.progress import HandFactory, Job, Progress, StoreSink, Tally, record_end
 from graspilc.scheduler import Scheduler
 from graspilc.store import Store
+from graspilc.store.records import DesignRecord, Iteration, ModelRecord
 
 __all__ = [
     "PAPER_PLANT",
@@ -458,17 +459,19 @@ def learning_warnings(
 
 
 def grasp_causes(
-    store: Store, cid: int, obj: str, finger: str, iterations: Sequence[Mapping[str, Any]]
+    runs: Mapping[int, Mapping[int, Iteration]],
+    model: ModelRecord | None,
+    design: DesignRecord | None,
+    iterations: Sequence[Mapping[str, Any]],
 ) -> list[str]:
-    """Where the finger's grasps left the linear prediction (:func:`divergence.named_causes`)."""
+    """Where a finger's grasps (``runs[run][iteration]``) left the linear prediction
+    (:func:`divergence.named_causes`), and a lightly damped pole its C cancels."""
     from graspilc.divergence import named_causes
     from graspilc.hands.base import SafetyLimits
 
-    runs = store.iterations(cid).get((obj, finger), {})
     grasps = [it for run in runs.values() for it in run.values()]
     good = [it for it in grasps if it.status == "ok"]
-    m = store.model(cid, obj, finger)
-    top = SafetyLimits().max_deg - m.contact_deg if m is not None else float("inf")
+    top = SafetyLimits().max_deg - model.contact_deg if model is not None else float("inf")
     causes = named_causes(
         [it.force for it in good],
         [it.servo for it in good],
@@ -476,12 +479,12 @@ def grasp_causes(
         [it.note for it in grasps if it.status != "ok"],
         top,
     )
-    d = store.design(cid, obj, finger)
-    if m is None or d is None:
+    if model is None or design is None:
         return causes
     from graspilc.studies import cancelled_light_poles
 
-    return cancelled_light_poles(make_tf(m.num, m.den, m.dt), make_tf(*d.C, d.dt)) + causes
+    P = make_tf(model.num, model.den, model.dt)
+    return cancelled_light_poles(P, make_tf(*design.C, design.dt)) + causes
 
 
 def summary(store: Store, cid: int) -> dict[str, Any]:
@@ -510,6 +513,7 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
         if r.stop_reason and r.stop_reason.startswith(REFUSED):
             o = objects.setdefault(r.object, {"iterations": [], "fingers": {}, "refused": {}})
             o["refused"][r.finger] = r.stop_reason.removeprefix(REFUSED)
+    grouped = store.iterations(cid)  # every grasp's arrays, read once
     for name, o in objects.items():
         for f, entry in o["fingers"].items():
             m = store.model(cid, name, f)
@@ -522,7 +526,7 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             entry["warnings"] = learning_warnings(entry["iterations"], entry["learning"], warm)
             if entry["warm_start"] and not warm:
                 entry["warnings"].append("cold start: " + entry["warm_start"]["why"])
-            entry["warnings"] += grasp_causes(store, cid, name, f, entry["iterations"])
+            entry["warnings"] += grasp_causes(grouped.get((name, f), {}), m, d, entry["iterations"])
             converged = converged_error(
                 {it["index"]: it["error_norm_mean"] for it in entry["iterations"] if it["runs"]}
             )
