@@ -22,9 +22,10 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import carryover, ilc, loop, sysid, tuning, youla
-from graspilc.config import CampaignConfig
+from graspilc.config import CampaignConfig, WarmEntry
 from graspilc.errors import DesignError, HandError, IdentificationError, ReflexError
 from graspilc.hands.base import FINGERS, Hand, SafetyLimits
+from graspilc.library import held_force
 from graspilc.lti import make_tf, parts, relative_degree
 from graspilc.progress import Job, Sink
 from graspilc.seeds import object_key, trial_seed
@@ -410,14 +411,16 @@ def warm_feedforward(
             "why": f"no entry for the {finger} at a sample period of {m.dt} s",
         }
     P = make_tf(m.num, m.den, m.dt)
-    distance = {
-        id(e): carryover.plant_distance(make_tf(e.plant_num, e.plant_den, e.dt), P) for e in mine
-    }
+
+    def distance(e: WarmEntry) -> float:
+        return carryover.plant_distance(make_tf(e.plant_num, e.plant_den, e.dt), P)
+
     same = [e for e in mine if e.object == obj]
-    if same:
-        entry = min(same, key=lambda e: abs(e.reference[-1] - reference[-1]))
+    if same:  # this object's: the nearest force, its plant's distance for the record alone
+        entry = min(same, key=lambda e: abs(held_force(e) - reference[-1]))
+        entry_distance = distance(entry)
     else:
-        entry = min(mine, key=lambda e: distance[id(e)])
+        entry_distance, entry = min(((distance(e), e) for e in mine), key=lambda de: de[0])
     if config.warm_carry == "scaled":
         uf = carryover.scaled(entry.feedforward, entry.reference, reference)
     else:
@@ -427,9 +430,9 @@ def warm_feedforward(
     record: dict[str, Any] = {
         "source": entry.source,
         "object": entry.object,
-        "force_n": [entry.reference[-1], float(reference[-1])],
+        "force_n": [held_force(entry), float(reference[-1])],
         "carry": config.warm_carry,
-        "plant_distance": distance[id(entry)],
+        "plant_distance": entry_distance,
         "predicted_first_error_n": {"cold": cold, "warm": warm},
     }
     if not warm < cold:

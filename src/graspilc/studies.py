@@ -32,7 +32,7 @@ from graspilc.errors import DataError
 from graspilc.hands.lti import CONTACT_DEG, DEFAULT_LIMITS, LtiHandBatch
 from graspilc.ilc import ConstrainedLaw, Law, LawName, lowpass, make_law
 from graspilc.objects import RISE_S, force_reference
-from graspilc.youla import closed_loop_maps, design, target_from_poles
+from graspilc.youla import Design, closed_loop_maps, design, target_from_poles
 
 __all__ = ["StudyResult", "cancelled_light_poles", "model_hand_check", "monte_carlo", "study"]
 
@@ -382,7 +382,7 @@ MODEL_HAND_RUNS = 4
 
 
 def model_hand_check(
-    d: Any,
+    d: Design,
     law: Law,
     reference: npt.ArrayLike,
     gain_error: float,
@@ -489,7 +489,7 @@ def cancelled_light_poles(P: control.TransferFunction, C: control.TransferFuncti
     return out
 
 
-def plant_causes(d: Any, servo_resolution_deg: float) -> list[str]:
+def plant_causes(d: Design, servo_resolution_deg: float) -> list[str]:
     """What in the plant the linear prediction leaves out: a servo step worth more than
     :data:`STEP_FORCE_N` of force, a controller that rings (it cancels a plant zero
     near -1), and a lightly damped plant pole that C cancels (the Youla design puts the

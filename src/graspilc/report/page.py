@@ -59,6 +59,7 @@ from matplotlib.figure import Figure
 
 from graspilc.atomicfile import written_into
 from graspilc.errors import GraspilcError, StoreError
+from graspilc.library import held_force
 from graspilc.report.data import FigureFile, Pair, Report, collect, note_missing
 from graspilc.report.design_figures import bode_figure, convergence_figure, fit_figure, loop_figure
 from graspilc.report.learning_figures import (
@@ -319,7 +320,7 @@ def _page(report: Report) -> str:
         "feedforward is what <code>graspilc run --warm-start</code> begins from.</p>",
         html_table(
             ["object", "finger", "force (N)", "||e|| (N)", "from"],
-            [[w.object, w.finger, w.reference[-1], w.error_norm, w.source] for w in report.library],
+            [[w.object, w.finger, held_force(w), w.error_norm, w.source] for w in report.library],
             "library-table",
             numeric=[False, False, True, True, False],
         ),
