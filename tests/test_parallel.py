@@ -273,10 +273,12 @@ import multiprocessing.forkserver as fs, os
 from graspilc import parallel
 parallel.start_workers_early()
 started = fs._forkserver._forkserver_pid
-with open(f"/proc/{started}/environ", "rb") as f:
-    env = dict(kv.split(b"=", 1) for kv in f.read().split(b"\\0") if b"=" in kv)
 with parallel.open_pool(2) as pool:
     worker = pool.executor.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
+# read once a worker has forked from it: before its exec, /proc shows this process's
+# environment as it was at start (a race a loaded machine loses)
+with open(f"/proc/{started}/environ", "rb") as f:
+    env = dict(kv.split(b"=", 1) for kv in f.read().split(b"\\0") if b"=" in kv)
 print(started == fs._forkserver._forkserver_pid, env.get(b"OPENBLAS_NUM_THREADS"), worker,
       os.environ.get("OPENBLAS_NUM_THREADS"))
 """
