@@ -122,6 +122,11 @@ class CampaignConfig(BaseModel):
     constrained: bool = Field(
         True, description="project every update onto the hand's limits (range, slew, force)"
     )
+    reidentify: bool = Field(
+        True,
+        description="fit the model to every learning grasp and redesign the learning filter "
+        "when it leaves the design's stated uncertainty",
+    )
     ptype_gain: float = Field(0.5, gt=0, le=10, description="gain k of the p-type law")
     input_weight: float = Field(0.0, ge=0, le=1e6, description="norm-optimal ρ")
     step_weight: float = Field(1e-3, gt=0, le=1e6, description="norm-optimal λ")

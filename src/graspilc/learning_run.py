@@ -14,15 +14,16 @@ between a grasp and its stop record ends as an uninterrupted one would.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import divergence, ilc, loop
+from graspilc import divergence, ilc, loop, reidentify
 from graspilc.config import CampaignConfig
 from graspilc.hands.base import Fault, Hand
-from graspilc.planning import MAX_FAILED_IN_A_ROW, ObjectPlan
+from graspilc.planning import MAX_FAILED_IN_A_ROW, MAX_ZERO, FingerPlan, ObjectPlan, redesigned
 from graspilc.progress import Job, Sink
 from graspilc.seeds import trial_seed
 from graspilc.store import Store
@@ -57,7 +58,9 @@ def learn(
     ``states`` holds each finger's stored run state (all None for a new run); every grasp,
     skip and stop goes to ``sink``.
     """
-    plans, k_last = plan.plans, config.iterations
+    plans, k_last = list(plan.plans), config.iterations  # a redesign replaces this run's
+    # each run's model from its learning grasps starts at the identified model
+    tracks: list[reidentify.ModelTrack | None] = [copy.deepcopy(p.track) for p in plans]
     uf = np.zeros((len(plans), config.samples))
     for i, p in enumerate(plans):
         if p.warm is not None:
@@ -80,7 +83,11 @@ def learn(
             assert s is not None
             guard_state = dict(s.guard)
             norms[i] = list(guard_state.pop("norms", []))
+            stored_track = guard_state.pop("model", None)
             guards[i] = divergence.DivergenceGuard.from_dict(guard_state)
+            if tracks[i] is not None and stored_track is not None:
+                restored = tracks[i] = reidentify.ModelTrack.from_dict(stored_track)
+                plans[i] = _relearned(config, hand, plans[i], plan.reference[i], restored)
             if s.feedforward is not None and s.error is not None:
                 good = last_good[i] = (s.feedforward, s.error, s.memory_iteration or 0)
                 uf[i] = next_feedforward(plans[i].law, guards[i], *good)
@@ -120,6 +127,9 @@ def learn(
                 norm = float(np.linalg.norm(log.error_n[i]))
                 guards[i].observe(norm, uf[i])
                 norms[i].append(norm)
+                track = tracks[i]
+                if track is not None and _observe(config, track, log, i, j):
+                    plans[i] = _relearned(config, hand, p, plan.reference[i], track)
             elif reflex and last_good[i] is not None:  # stored with the grasp: a resume
                 guards[i].back_off()  # steps alike
             records.append(
@@ -140,7 +150,9 @@ def learn(
             )
             # a copy: a worker records every grasp before any is stored, and the state stored
             # with a grasp must hold the norms up to that grasp alone (a resume reads it)
-            guard_states.append(guards[i].to_dict() | {"norms": list(norms[i])})
+            state = guards[i].to_dict() | {"norms": list(norms[i])}
+            track = tracks[i]
+            guard_states.append(state if track is None else state | {"model": track.to_dict()})
         sink.grasp(records, guard_states)
         if log.ok:
             failed_in_a_row = 0
@@ -157,6 +169,29 @@ def learn(
             stop(why)
             sink.skip(k_last - j)
             return
+
+
+def _observe(
+    config: CampaignConfig, track: reidentify.ModelTrack, log: loop.TrialLog, i: int, j: int
+) -> bool:
+    """Fuse finger ``i`` of good grasp ``j`` into its run's model; True when the law is to
+    be redesigned."""
+    max_zero = MAX_ZERO if config.law == "paper" else None
+    fit = reidentify.grasp_fit(track, log.servo_deg[i], log.force_n[i], max_zero)
+    return not isinstance(fit, str) and track.observe(fit, j) is not None
+
+
+def _relearned(
+    config: CampaignConfig,
+    hand: Hand,
+    plan: FingerPlan,
+    reference: Array,
+    track: reidentify.ModelTrack,
+) -> FingerPlan:
+    """The finger's plan with the law of its track's last redesign (unchanged if none)."""
+    if track.designed is None:
+        return plan
+    return redesigned(config, plan, track.model(track.designed), reference, hand.limits)
 
 
 def _relative_time(time_s: Array) -> Array:

@@ -12,6 +12,7 @@ same laws; the result is an :class:`ObjectPlan`.
 
 from __future__ import annotations
 
+import dataclasses
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -21,7 +22,7 @@ import control
 import numpy as np
 import numpy.typing as npt
 
-from graspilc import carryover, ilc, loop, sysid, tuning, youla
+from graspilc import carryover, ilc, loop, reidentify, sysid, tuning, youla
 from graspilc.config import CampaignConfig, WarmEntry
 from graspilc.errors import DesignError, HandError, IdentificationError, ReflexError
 from graspilc.hands.base import FINGERS, Hand, SafetyLimits
@@ -48,6 +49,8 @@ __all__ = [
     "FORCE_MARGIN",
     "constrained",
     "FingerPlan",
+    "redesigned",
+    "model_track",
     "plant_delay",
     "design_finger",
     "warm_feedforward",
@@ -351,6 +354,46 @@ class FingerPlan:
     """Where the finger waits before closing slowly (degrees); NaN: from open."""
     warm: Array | None = None
     """Feedforward of every run's first grasp (N); None: zero (a cold start)."""
+    learning: dict[str, Any] | None = None
+    """The stored learning design the law was made with (the paper's law)."""
+    contact_deg: float = 0.0
+    """Servo position at contact in the identification (degrees)."""
+    track: reidentify.ModelTrack | None = None
+    """Where a run's model from its learning grasps starts (None: not re-identified)."""
+
+
+def model_track(
+    config: CampaignConfig, m: ModelRecord, d: youla.Design, learning: Mapping[str, Any] | None
+) -> reidentify.ModelTrack | None:
+    """The start of a run's model from its learning grasps (None: the configuration does
+    not re-identify): the identified model and the design's stated gain error."""
+    if not config.reidentify:
+        return None
+    unc = (learning or {}).get("uncertainty", {})
+    gain_error = float(unc.get("gain_error", tuning.MIN_GAIN_ERROR))
+    return reidentify.ModelTrack(
+        np.asarray(m.theta, dtype=float),
+        plant_delay(m),
+        m.dt,
+        tuning.bandwidth_rad_s(d.T),
+        gain_error,
+    )
+
+
+def redesigned(
+    config: CampaignConfig,
+    plan: FingerPlan,
+    P: control.TransferFunction,
+    reference: Array,
+    limits: SafetyLimits,
+) -> FingerPlan:
+    """``plan`` with its law redesigned for the plant ``P`` (:func:`graspilc.reidentify.
+    loop_design`: the loop the run's C makes with it; D and the schedule as designed)."""
+    d = reidentify.loop_design(plan.design, P)
+    law = make_law(config, d.L, d.T, plan.learning)
+    if config.constrained:
+        law = constrained(law, d, reference, limits, plan.contact_deg)
+    return dataclasses.replace(plan, design=d, law=law)
 
 
 def plant_delay(m: ModelRecord) -> int:
@@ -536,7 +579,10 @@ def plan_object(
         pregrasp = max(contact - loop.PREGRASP_MARGIN_DEG, hand.limits.open_deg)
         if config.constrained:
             law = constrained(law, d, r_f, hand.limits, contact)
-        plans.append(FingerPlan(f, FINGERS.index(f), d, law, pregrasp, warm))
+        track = model_track(config, models[f], d, learning)
+        plans.append(
+            FingerPlan(f, FINGERS.index(f), d, law, pregrasp, warm, learning, contact, track)
+        )
     r = np.array(
         [
             loop.force_reference(

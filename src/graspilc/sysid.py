@@ -50,6 +50,7 @@ __all__ = [
     "RecursiveLeastSquares",
     "fit_arx",
     "fit_oe",
+    "first_order",
     "validation_fit_percent",
     "estimated_offset",
     "CANCEL_DISTANCE",
@@ -602,8 +603,9 @@ def format_root(r: complex) -> str:
     return f"{r.real:.3f}" if abs(r.imag) < 1e-9 else f"{r.real:.3f}{r.imag:+.3f}j"
 
 
-def _reduced(model: ArxModel, u: Array, y: Array) -> ArxModel:
-    """First-order output-error fit, written as the same (na, nb) model (``a2 = b2 = 0``)."""
+def first_order(model: ArxModel, u: npt.ArrayLike, y: npt.ArrayLike) -> ArxModel:
+    """First-order output-error fit of a log, written as ``model``'s (na, nb) structure
+    (``a2 = b2 = 0``; so is the covariance)."""
     first = fit_oe(u, y, 1, 1, model.nk, model.dt)
     theta = np.zeros(model.na + model.nb)
     theta[0], theta[model.na] = first.theta
@@ -657,7 +659,7 @@ def fit_oe_delay(
         m = fit_oe(us, ys, na, nb, nk, dt, max_zero)
         found = model_problems(m, duration)
         if na >= 2 and any(p.startswith("unsupported") for p in found):
-            m = _reduced(m, us, ys)
+            m = first_order(m, us, ys)
             found = model_problems(m, duration)
         models[nk], problems[nk] = m, found
     start = max(m.lag for m in models.values())

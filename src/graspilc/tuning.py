@@ -63,6 +63,7 @@ __all__ = [
     "INVERSES",
     "Uncertainty",
     "stated_uncertainty",
+    "bandwidth_rad_s",
     "fit_uncertainty",
     "Candidate",
     "LearningDesign",
@@ -115,6 +116,15 @@ def stated_uncertainty(gain_error: float) -> Uncertainty:
     if not 0.0 <= gain_error < 1.0:
         raise DesignError(f"expected a relative gain error in [0, 1), found {gain_error}")
     return Uncertainty(float(gain_error), [], f"stated gain error ±{100 * gain_error:.0f} %")
+
+
+def bandwidth_rad_s(target: control.TransferFunction) -> float:
+    """The -3 dB bandwidth of a closed loop (rad/s; Nyquist if it never falls that far):
+    where the design states the plant's gain error."""
+    w = lti.nyquist_grid(float(target.dt), 400)
+    mag_t = np.abs(lti.freq_response(target, w))
+    below = np.flatnonzero(mag_t < mag_t[0] / math.sqrt(2.0))
+    return float(w[below[0]] if below.size else w[-1])
 
 
 def fit_uncertainty(
@@ -170,10 +180,7 @@ def fit_uncertainty(
     def model(th: Array) -> sysid.ArxModel:
         return sysid.ArxModel(na, nb, nk, dt, th)
 
-    w = lti.nyquist_grid(dt, 400)
-    mag_t = np.abs(lti.freq_response(target, w))
-    below = np.flatnonzero(mag_t < mag_t[0] / math.sqrt(2.0))
-    w_b = np.array([w[below[0]] if below.size else w[-1]])
+    w_b = np.array([bandwidth_rad_s(target)])
     m0 = abs(complex(lti.freq_response(model(th0).tf, w_b)[0]))
     mags = []
     plants: list[control.TransferFunction] = []

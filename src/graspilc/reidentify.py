@@ -1,0 +1,224 @@
+"""The model a learning run keeps learning: every learning grasp is data on the plant.
+
+The identification experiment is one staircase before learning; the learning grasps that
+follow are the same plant, driven at the force the learning works at, and excited by the
+feedforward more than by feedback alone. Each good grasp's servo command and force get an
+output-error fit of the identified model's structure (:func:`graspilc.sysid.fit_oe`: the
+grasp's force offset and initial state free, so neither biases it); fits with a problem
+(:func:`graspilc.sysid.model_problems`, a fit below the least a design needs) are passed
+over. The fits are fused recursively in information form, ``θ = (Σ I_j)⁻¹ Σ I_j θ_j`` with
+``I_j`` the inverse of grasp j's parameter covariance: the paper's recursive least squares
+one level up, a grasp at a time.
+
+The design's stated uncertainty is a relative error of ``|P|`` at the bandwidth of T
+(:func:`graspilc.tuning.fit_uncertainty`). Once the fused model of at least
+:data:`MIN_GRASPS` grasps lies outside it, the learning filter is redesigned for the loop
+the grasps show, ``T = P C / (1 + P C)`` with the run's own C (:func:`loop_design`), and
+the law takes effect with the next update; D and the gain schedule stay as designed.
+C stays: the feedforward learned so far is learned through this loop, and a grasp has
+shown that C holds the real finger; a new C would change the loop under it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import control
+import numpy as np
+import numpy.typing as npt
+
+from graspilc import sysid, youla
+from graspilc.errors import DataError, IdentificationError
+from graspilc.lti import freq_response, make_tf
+
+__all__ = ["MIN_GRASPS", "MIN_FIT_PERCENT", "grasp_fit", "ModelTrack", "loop_design"]
+
+Array = npt.NDArray[np.float64]
+
+MIN_GRASPS = 2
+"""Grasps fused before the model may redesign the law (one grasp's fit can be off)."""
+MIN_FIT_PERCENT = 50.0
+"""A grasp whose own simulation fit is below this is not fused (it did not follow a
+linear model: a slip, a grasp at its torque limit)."""
+
+
+def grasp_fit(
+    track: ModelTrack, u: npt.ArrayLike, y: npt.ArrayLike, max_zero: float | None
+) -> sysid.ArxModel | str:
+    """The output-error fit of one learning grasp in the track's structure, or why it is
+    not used.
+
+    ``u`` is the servo command relative to contact (degrees), ``y`` the force (N);
+    ``max_zero`` as :func:`graspilc.sysid.fit_oe` (the paper's law inverts the model).
+    A first-order identified model (what its log supported) is fitted at first order.
+    """
+    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
+    try:
+        m = sysid.fit_oe(u, y, 2, track.identified.size - 2, track.nk, track.dt, max_zero)
+        if track.kept.size < track.identified.size:
+            m = sysid.first_order(m, u, y)
+    except (IdentificationError, DataError) as exc:
+        return str(exc)
+    problems = sysid.model_problems(m, u.size * track.dt)
+    if problems:
+        return "; ".join(problems)
+    fit = m.fit_percent(u, y, "simulation")
+    if not fit >= MIN_FIT_PERCENT:
+        return f"fit {fit:.0f} % < {MIN_FIT_PERCENT:.0f} %"
+    return m
+
+
+def _gain(theta: Array, nk: int, dt: float, w: float) -> complex:
+    m = sysid.ArxModel(2, theta.size - 2, nk, dt, theta)
+    return complex(freq_response(m.tf, np.array([w]))[0])
+
+
+@dataclass
+class ModelTrack:
+    """One finger's model from its learning grasps so far (a run's state).
+
+    Attributes
+    ----------
+    identified : ndarray
+        ``θ`` of the identified model, which the run was designed for.
+    nk, dt : int, float
+        Its input delay (samples) and sample period (s).
+    bandwidth_rad_s : float
+        Where the design's uncertainty is stated (the -3 dB bandwidth of T).
+    gain_error : float
+        The stated relative error of ``|P|`` there.
+    information, weighted : ndarray
+        ``Σ I_j`` and ``Σ I_j θ_j`` of the fused grasps.
+    grasps : int
+        Grasps fused.
+    designed : ndarray or None
+        ``θ`` the law was last redesigned for (None: the identified model's law).
+    since : int or None
+        First iteration whose feedforward the redesigned law computed.
+    path : list of [iteration, ratio, redesigned]
+        After every grasp fused: ``|P|`` at the bandwidth of the fused model over the
+        identified one's, and whether the law was redesigned then.
+    """
+
+    identified: Array
+    nk: int
+    dt: float
+    bandwidth_rad_s: float
+    gain_error: float
+    information: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    weighted: Array = field(default_factory=lambda: np.zeros(0))
+    grasps: int = 0
+    designed: Array | None = None
+    since: int | None = None
+    path: list[list[Any]] = field(default_factory=list)
+
+    @property
+    def kept(self) -> npt.NDArray[np.intp]:
+        """Indices of the parameters the grasps estimate: all, or ``a1, b1`` of a
+        first-order identified model (``a2 = b2 = 0``)."""
+        th = self.identified
+        if th.size == 4 and th[1] == 0.0 and th[3] == 0.0:
+            return np.array([0, 2], dtype=np.intp)
+        return np.arange(th.size, dtype=np.intp)
+
+    @property
+    def fused(self) -> Array | None:
+        """``θ`` of the fused grasps (None before any)."""
+        if not self.grasps:
+            return None
+        theta = np.zeros(self.identified.size)
+        theta[self.kept] = np.linalg.solve(self.information, self.weighted)
+        return theta
+
+    def ratio(self, theta: Array, reference: Array | None = None) -> float:
+        """``|P|`` at the bandwidth for ``theta`` over ``reference``'s (default: the
+        identified model's)."""
+        ref = self.identified if reference is None else reference
+        w = self.bandwidth_rad_s
+        return abs(_gain(theta, self.nk, self.dt, w)) / abs(_gain(ref, self.nk, self.dt, w))
+
+    def observe(self, fit: sysid.ArxModel, iteration: int) -> Array | None:
+        """Fuse one grasp's fit; the fused ``θ`` when it has left the stated uncertainty
+        of the model the law was designed for (redesign for it), else None."""
+        k = self.kept
+        info = np.linalg.inv(fit.covariance[np.ix_(k, k)])
+        info = 0.5 * (info + info.T)
+        if self.grasps:
+            self.information = self.information + info
+            self.weighted = self.weighted + info @ fit.theta[k]
+        else:
+            self.information, self.weighted = info, info @ fit.theta[k]
+        self.grasps += 1
+        theta = self.fused
+        assert theta is not None
+        ratio = self.ratio(theta)
+        move = self.grasps >= MIN_GRASPS and abs(self.ratio(theta, self.designed) - 1.0) > (
+            self.gain_error
+        )
+        stable = bool(np.all(np.abs(np.roots(np.r_[1.0, theta[:2]])) < 1.0))  # a sum of
+        # stable fits may not be
+        redesign = move and stable
+        if redesign:
+            self.designed, self.since = theta, iteration + 1
+        self.path.append([iteration, ratio, redesign])
+        return theta if redesign else None
+
+    def model(self, theta: Array) -> control.TransferFunction:
+        """The plant of ``theta`` (the identified model's structure)."""
+        m = sysid.ArxModel(2, theta.size - 2, self.nk, self.dt, theta)
+        return make_tf(m.num, m.den, self.dt)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (every float exact: a resume redesigns the same law)."""
+        return {
+            "identified": self.identified.tolist(),
+            "nk": self.nk,
+            "dt": self.dt,
+            "bandwidth_rad_s": self.bandwidth_rad_s,
+            "gain_error": self.gain_error,
+            "information": self.information.tolist(),
+            "weighted": self.weighted.tolist(),
+            "grasps": self.grasps,
+            "designed": None if self.designed is None else self.designed.tolist(),
+            "since": self.since,
+            "path": [list(p) for p in self.path],
+        }
+
+    @classmethod
+    def from_dict(cls, state: dict[str, Any]) -> ModelTrack:
+        """Restore a track saved by :meth:`to_dict`."""
+        try:
+            designed = state["designed"]
+            track = cls(
+                np.asarray(state["identified"], dtype=float),
+                int(state["nk"]),
+                float(state["dt"]),
+                float(state["bandwidth_rad_s"]),
+                float(state["gain_error"]),
+                np.asarray(state["information"], dtype=float),
+                np.asarray(state["weighted"], dtype=float),
+                int(state["grasps"]),
+                None if designed is None else np.asarray(designed, dtype=float),
+                None if state["since"] is None else int(state["since"]),
+                [[int(j), float(r), bool(d)] for j, r, d in state["path"]],
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(
+                f"expected a model track as written by to_dict, found {state!r} ({exc})"
+            ) from exc
+        n = track.kept.size
+        if track.grasps and (track.information.shape != (n, n) or track.weighted.shape != (n,)):
+            raise DataError(f"expected a {n}-parameter model track, found {state!r}")
+        return track
+
+
+def loop_design(d: youla.Design, P: control.TransferFunction) -> youla.Design:
+    """``d`` seen through the plant ``P``: the loop its C makes with P as T, and L = 1/T.
+
+    C, Q and the checks stay the design's (the loop the run grasps with); what a law reads
+    from the design (T, L, and P for the command map) is the loop the grasps showed.
+    """
+    num, den = youla.closed_loop_maps(P, d.C)["T"]
+    return dataclasses.replace(d, P=P, T=make_tf(num, den, d.dt), L=make_tf(den, num, d.dt))
