@@ -49,7 +49,7 @@ from graspilc.planning import (
 from graspilc.progress import HandFactory, Job, Progress, StoreSink, Tally, record_end
 from graspilc.scheduler import Scheduler
 from graspilc.store import Store
-from graspilc.store.records import DesignRecord, Iteration, ModelRecord
+from graspilc.store.records import DesignRecord, Iteration, ModelRecord, RunInfo
 
 __all__ = [
     "PAPER_PLANT",
@@ -487,6 +487,38 @@ def grasp_causes(
     return cancelled_light_poles(P, make_tf(*design.C, design.dt)) + causes
 
 
+def model_path(
+    store: Store, cid: int, obj: str, finger: str, runs: Sequence[RunInfo]
+) -> dict[str, Any] | None:
+    """The model each run learned from its grasps (:mod:`graspilc.reidentify`), or None
+    for a campaign that did not re-identify.
+
+    ``ratios`` has, per iteration, ``[iteration, min, median, max]`` over the runs that
+    fused that grasp of ``|P|`` at T's bandwidth of the fused model over the identified
+    one's; ``redesigned`` the iterations whose grasp redesigned a run's learning filter,
+    by run.
+    """
+    by_iteration: dict[int, list[float]] = {}
+    redesigned: dict[int, list[int]] = {}
+    tracked = 0
+    for r in runs:
+        if r.object != obj or r.finger != finger:
+            continue
+        state = store.run_state(cid, obj, finger, r.run)
+        track = None if state is None else state.guard.get("model")
+        if not track:
+            continue
+        tracked += 1
+        for j, ratio, redesign in track["path"]:
+            by_iteration.setdefault(int(j), []).append(float(ratio))
+            if redesign:
+                redesigned.setdefault(r.run, []).append(int(j))
+    if not tracked:
+        return None
+    ratios = [[j, min(v), float(np.median(v)), max(v)] for j, v in sorted(by_iteration.items())]
+    return {"runs": tracked, "ratios": ratios, "redesigned": redesigned}
+
+
 def summary(store: Store, cid: int) -> dict[str, Any]:
     """Error norm per iteration per object, recomputed from the stored arrays.
 
@@ -514,6 +546,7 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             o = objects.setdefault(r.object, {"iterations": [], "fingers": {}, "refused": {}})
             o["refused"][r.finger] = r.stop_reason.removeprefix(REFUSED)
     grouped = store.iterations(cid)  # every grasp's arrays, read once
+    runs = store.runs(cid)
     for name, o in objects.items():
         for f, entry in o["fingers"].items():
             m = store.model(cid, name, f)
@@ -532,6 +565,7 @@ def summary(store: Store, cid: int) -> dict[str, Any]:
             )
             entry["converged_n"] = None if converged is None else converged[0]
             entry["converged_iterations"] = None if converged is None else list(converged[1])
+            entry["model_path"] = model_path(store, cid, name, f, runs)
         first = next((f for f in info.config["fingers"] if f in o["fingers"]), None)
         o["iterations"] = o["fingers"][first]["iterations"] if first else []
     return {"campaign": cid, "status": info.status, "objects": objects}

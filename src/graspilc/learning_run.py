@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from graspilc import divergence, ilc, loop, reidentify
 from graspilc.config import CampaignConfig
+from graspilc.errors import DesignError
 from graspilc.hands.base import Fault, Hand
 from graspilc.planning import MAX_FAILED_IN_A_ROW, MAX_ZERO, FingerPlan, ObjectPlan, redesigned
 from graspilc.progress import Job, Sink
@@ -128,8 +129,8 @@ def learn(
                 guards[i].observe(norm, uf[i])
                 norms[i].append(norm)
                 track = tracks[i]
-                if track is not None and _observe(config, track, log, i, j):
-                    plans[i] = _relearned(config, hand, p, plan.reference[i], track)
+                if track is not None:
+                    plans[i] = _observe(config, hand, p, plan.reference[i], track, log, i, j)
             elif reflex and last_good[i] is not None:  # stored with the grasp: a resume
                 guards[i].back_off()  # steps alike
             records.append(
@@ -172,13 +173,28 @@ def learn(
 
 
 def _observe(
-    config: CampaignConfig, track: reidentify.ModelTrack, log: loop.TrialLog, i: int, j: int
-) -> bool:
-    """Fuse finger ``i`` of good grasp ``j`` into its run's model; True when the law is to
-    be redesigned."""
+    config: CampaignConfig,
+    hand: Hand,
+    plan: FingerPlan,
+    reference: Array,
+    track: reidentify.ModelTrack,
+    log: loop.TrialLog,
+    i: int,
+    j: int,
+) -> FingerPlan:
+    """Fuse finger ``i`` of good grasp ``j`` into its run's model: the plan to learn on
+    with, redesigned once the model has moved (:mod:`graspilc.reidentify`)."""
     max_zero = MAX_ZERO if config.law == "paper" else None
     fit = reidentify.grasp_fit(track, log.servo_deg[i], log.force_n[i], max_zero)
-    return not isinstance(fit, str) and track.observe(fit, j) is not None
+    theta = None if isinstance(fit, str) else track.observe(fit, j)
+    if theta is None:
+        return plan
+    try:
+        new = redesigned(config, plan, track.model(theta), reference, hand.limits)
+    except DesignError:  # e.g. a fused zero the law cannot invert: keep the law
+        return plan
+    track.adopt(theta)
+    return new
 
 
 def _relearned(

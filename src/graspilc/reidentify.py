@@ -14,7 +14,8 @@ The design's stated uncertainty is a relative error of ``|P|`` at the bandwidth 
 (:func:`graspilc.tuning.fit_uncertainty`). Once the fused model of at least
 :data:`MIN_GRASPS` grasps lies outside it, the learning filter is redesigned for the loop
 the grasps show, ``T = P C / (1 + P C)`` with the run's own C (:func:`loop_design`), and
-the law takes effect with the next update; D and the gain schedule stay as designed.
+the law takes effect with the next update; D and the gain schedule stay as designed. A
+fused model no law can be made for (a zero the law cannot invert) is kept, the law too.
 C stays: the feedforward learned so far is learned through this loop, and a grasp has
 shown that C holds the real finger; a new C would change the loop under it.
 """
@@ -141,7 +142,8 @@ class ModelTrack:
 
     def observe(self, fit: sysid.ArxModel, iteration: int) -> Array | None:
         """Fuse one grasp's fit; the fused ``θ`` when it has left the stated uncertainty
-        of the model the law was designed for (redesign for it), else None."""
+        of the model the law was designed for (to redesign for, then :meth:`adopt`),
+        else None."""
         k = self.kept
         info = np.linalg.inv(fit.covariance[np.ix_(k, k)])
         info = 0.5 * (info + info.T)
@@ -153,17 +155,16 @@ class ModelTrack:
         self.grasps += 1
         theta = self.fused
         assert theta is not None
-        ratio = self.ratio(theta)
-        move = self.grasps >= MIN_GRASPS and abs(self.ratio(theta, self.designed) - 1.0) > (
-            self.gain_error
-        )
-        stable = bool(np.all(np.abs(np.roots(np.r_[1.0, theta[:2]])) < 1.0))  # a sum of
-        # stable fits may not be
-        redesign = move and stable
-        if redesign:
-            self.designed, self.since = theta, iteration + 1
-        self.path.append([iteration, ratio, redesign])
-        return theta if redesign else None
+        self.path.append([iteration, self.ratio(theta), False])
+        moved = abs(self.ratio(theta, self.designed) - 1.0) > self.gain_error
+        # a sum of stable fits may not be stable
+        stable = bool(np.all(np.abs(np.roots(np.r_[1.0, theta[:2]])) < 1.0))
+        return theta if self.grasps >= MIN_GRASPS and moved and stable else None
+
+    def adopt(self, theta: Array) -> None:
+        """The law was redesigned for ``theta`` after the grasp just observed."""
+        self.designed, self.since = theta, self.path[-1][0] + 1
+        self.path[-1][2] = True
 
     def model(self, theta: Array) -> control.TransferFunction:
         """The plant of ``theta`` (the identified model's structure)."""

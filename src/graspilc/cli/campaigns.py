@@ -86,6 +86,12 @@ def run(
     no_constraints: bool = typer.Option(
         False, "--no-constraints", help="Learn without projecting onto the hand's limits."
     ),
+    no_reidentify: bool = typer.Option(
+        False,
+        "--no-reidentify",
+        help="Keep the identified model: never refit it to the learning grasps nor "
+        "redesign the learning filter between iterations.",
+    ),
     plant_num: str | None = typer.Option(
         None, help="lti backend: your plant's numerator, descending powers of z."
     ),
@@ -160,6 +166,8 @@ def run(
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     if no_constraints:
         overrides["constrained"] = False
+    if no_reidentify:
+        overrides["reidentify"] = False
     if no_filter:
         if cutoff_hz is not None:
             fail("give --cutoff-hz or --no-filter, not both")
@@ -336,6 +344,9 @@ def run(
                     f"(mean of iterations {lo}-{hi})",
                     highlight=False,
                 )
+            path = entry.get("model_path")
+            if path and path["ratios"]:
+                console.print(f"{name}, {finger}: {describe_model_path(path)}", highlight=False)
             if entry.get("learning") is not None:
                 console.print(f"{name}, {finger}:", end=" ", highlight=False)
                 print_learning(entry["learning"])
@@ -343,6 +354,23 @@ def run(
         f"stored in {path}; figures: graspilc report {out['campaign']}"
         + ("" if store is None else f" --store {store}"),
         highlight=False,
+    )
+
+
+def describe_model_path(path: dict[str, Any]) -> str:
+    """One line on the model the runs learned from their grasps (campaign.model_path)."""
+    j, lo, mid, hi = path["ratios"][-1]
+    redesigned = path["redesigned"]
+    when = sorted(js[0] for js in redesigned.values())
+    text = (
+        f"the learning grasps' model has {mid:.2f} x the identified gain at T's bandwidth "
+        f"after iteration {j} (runs {lo:.2f}-{hi:.2f})"
+    )
+    if not redesigned:
+        return text + "; within the design's uncertainty, the learning filter kept"
+    return text + (
+        f"; the learning filter was redesigned for it in {len(redesigned)} of {path['runs']} "
+        f"runs, first after iteration {when[0]}" + ("" if when[0] == when[-1] else f"-{when[-1]}")
     )
 
 

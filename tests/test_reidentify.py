@@ -1,0 +1,173 @@
+"""The model a learning run keeps learning from its grasps (graspilc.reidentify).
+
+On the model-based hand (the paper's plant) a campaign is planned from an identified model
+whose gain is made wrong by a known factor; the learning grasps must find the true gain,
+redesign the learning filter, and learn near the true model's design. On the true model
+nothing may change, and a resume must continue with the redesigned law.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from graspilc import campaign, reidentify, scheduler, tuning
+from graspilc.cli import app
+from graspilc.config import make_config
+from graspilc.errors import DataError
+from graspilc.lti import freq_response, nyquist_grid
+from graspilc.store import Store
+from graspilc.store.records import RunState
+
+FIELDS = {"backend": "lti", "objects": ["spool"], "runs": 1, "iterations": 6}
+
+
+@pytest.fixture(scope="module")
+def identified():
+    """The identified model of the paper's plant on the model-based hand (DC gain 3.9)."""
+    config = make_config(FIELDS)
+    nothing = ({"thumb": None}, {"thumb": False}, {"thumb": ""})
+    planned = scheduler.plan_task(config, "spool", nothing, campaign.make_hand)
+    (model,) = [args[1]["thumb"] for name, args in planned.events.events if name == "save_models"]
+    return model
+
+
+def scaled(model, factor):
+    """The identified model with its gain times ``factor`` (a wrong identification)."""
+    theta = model.theta.copy()
+    theta[2:] *= factor
+    return dataclasses.replace(model, theta=theta, num=model.num * factor)
+
+
+def learned(model, reid, states=(None,)):
+    """One learning run planned from ``model``: its grasps and the stored states."""
+    config = make_config(FIELDS | {"reidentify": reid})
+    stored = ({"thumb": model}, {"thumb": False}, {"thumb": ""})
+    planned = scheduler.plan_task(config, "spool", stored, campaign.make_hand)
+    assert planned.plan is not None, planned.error
+    done = scheduler.run_task(config, planned.plan, 0, list(states), campaign.make_hand)
+    assert done.error is None, done.error
+    grasps = [args for name, args in done.events.events if name == "grasp"]
+    return [(records[0], guards[0]) for records, guards in grasps]
+
+
+def converged(grasps):
+    return float(np.mean([np.linalg.norm(r.error) for r, _ in grasps if 3 <= r.iteration <= 6]))
+
+
+def test_a_wrong_gain_is_found_from_the_learning_grasps_and_learning_recovers(identified):
+    true = converged(learned(identified, reid=False))
+    wrong = scaled(identified, 0.6)  # the real finger has 1 / 0.6 = 1.67 x the model's gain
+    kept = converged(learned(wrong, reid=False))
+    grasps = learned(wrong, reid=True)
+    path = grasps[-1][1]["model"]["path"]
+    # the fused model finds the real gain (|P| at T's bandwidth over the model's) ...
+    assert path[-1][1] == pytest.approx(1 / 0.6, rel=0.04)
+    # ... and redesigns the learning filter once, as soon as two grasps are fused
+    assert [j for j, _, redesign in path if redesign] == [2]
+    assert grasps[-1][1]["model"]["since"] == 3
+    measured = converged(grasps)
+    # measured: 1.08 N with the true model, 5.1 N kept wrong, 1.65 N re-identified
+    assert kept > 4 * true
+    assert measured < 0.4 * kept
+    assert measured < 1.7 * true
+
+
+def test_on_the_true_model_the_law_is_never_redesigned_and_learning_is_unchanged(identified):
+    grasps = learned(identified, reid=True)
+    plain = learned(identified, reid=False)
+    path = grasps[-1][1]["model"]["path"]
+    assert len(path) == 6  # every grasp but iteration 0's (feedback alone: no excitation)
+    assert not any(redesign for _, _, redesign in path)
+    assert all(abs(ratio - 1) < 0.05 for _, ratio, _ in path)
+    assert "model" not in plain[-1][1]
+    for (a, _), (b, _) in zip(grasps, plain, strict=True):
+        np.testing.assert_array_equal(a.feedforward, b.feedforward)
+
+
+def test_a_resume_after_a_redesign_learns_with_the_redesigned_law(identified):
+    wrong = scaled(identified, 0.6)
+    whole = learned(wrong, reid=True)
+    record, guard = whole[3]  # after the redesign at iteration 2
+    assert guard["model"]["designed"] is not None
+    state = RunState(3, 3, record.feedforward, record.error, json.loads(json.dumps(guard)), None)
+    resumed = learned(wrong, reid=True, states=[state])
+    assert [r.iteration for r, _ in resumed] == [4, 5, 6]
+    for (a, ga), (b, gb) in zip(whole[4:], resumed, strict=True):
+        np.testing.assert_array_equal(a.feedforward, b.feedforward)
+        assert ga["model"] == gb["model"]
+    # without the stored track the law would be the wrong model's: a different feedforward
+    blind = dict(state.guard)
+    del blind["model"]
+    other = learned(wrong, reid=True, states=[dataclasses.replace(state, guard=blind)])
+    assert not np.array_equal(other[0][0].feedforward, resumed[0][0].feedforward)
+
+
+def test_the_loop_design_of_the_designed_plant_is_the_target(identified):
+    config = make_config(FIELDS)
+    stored = ({"thumb": identified}, {"thumb": False}, {"thumb": ""})
+    plan = scheduler.plan_task(config, "spool", stored, campaign.make_hand).plan
+    d = plan.plans[0].design
+    same = reidentify.loop_design(d, d.P)
+    w = nyquist_grid(d.dt, 200)
+    np.testing.assert_allclose(freq_response(same.T, w), freq_response(d.T, w), atol=1e-9)
+    np.testing.assert_allclose(
+        freq_response(same.L, w) * freq_response(same.T, w), np.ones(w.size), atol=1e-9
+    )
+    assert same.C is d.C
+    # where the stated gain error is taken: T's -3 dB bandwidth
+    wb = tuning.bandwidth_rad_s(d.T)
+    gain = abs(complex(freq_response(d.T, np.array([wb]))[0]))
+    assert gain == pytest.approx(
+        abs(complex(freq_response(d.T, np.array([0.0]))[0])) / 2**0.5, rel=0.03
+    )
+
+
+def test_a_track_round_trips_and_a_damaged_one_is_named(identified):
+    track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.1)
+    fit = reidentify.grasp_fit(track, identified.u, identified.y, 0.95)
+    assert not isinstance(fit, str)
+    assert track.observe(fit, 1) is None  # one grasp never redesigns
+    back = reidentify.ModelTrack.from_dict(json.loads(json.dumps(track.to_dict())))
+    np.testing.assert_array_equal(back.fused, track.fused)
+    assert back.path == track.path
+    with pytest.raises(DataError, match="model track"):
+        reidentify.ModelTrack.from_dict({"identified": [1.0]})
+    damaged = track.to_dict() | {"weighted": [1.0]}
+    with pytest.raises(DataError, match="4-parameter model track"):
+        reidentify.ModelTrack.from_dict(damaged)
+
+
+def test_the_command_line_reports_the_models_path_and_can_keep_the_model(tmp_path):
+    runner = CliRunner()
+    common = ["run", "--backend", "lti", "--object", "spool", "--runs", "1", "--iterations", "3"]
+    on = runner.invoke(app, [*common, "--store", str(tmp_path / "a.sqlite")])
+    assert on.exit_code == 0, on.output
+    assert "the learning grasps' model has" in " ".join(on.output.split())
+    off = runner.invoke(app, [*common, "--no-reidentify", "--store", str(tmp_path / "b.sqlite")])
+    assert off.exit_code == 0, off.output
+    assert "learning grasps' model" not in " ".join(off.output.split())
+    with Store(tmp_path / "b.sqlite") as db:
+        assert db.campaign(1).config["reidentify"] is False
+        assert campaign.summary(db, 1)["objects"]["spool"]["fingers"]["thumb"]["model_path"] is None
+
+
+def test_a_moved_model_no_law_can_be_made_for_keeps_the_law(identified, monkeypatch):
+    from graspilc import learning_run
+    from graspilc.errors import DesignError
+
+    def no_law(*args, **kwargs):
+        raise DesignError("L has poles on or outside the unit circle")
+
+    monkeypatch.setattr(learning_run, "redesigned", no_law)
+    wrong = scaled(identified, 0.6)
+    grasps = learned(wrong, reid=True)
+    model = grasps[-1][1]["model"]
+    assert model["designed"] is None and model["since"] is None
+    assert not any(redesign for _, _, redesign in model["path"])
+    for (a, _), (b, _) in zip(grasps, learned(wrong, reid=False), strict=True):
+        np.testing.assert_array_equal(a.feedforward, b.feedforward)
