@@ -26,6 +26,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "convergence",
             "divergence",
             "tuning",
+            "reidentify",
             "paper",
             "carryover",
         ),

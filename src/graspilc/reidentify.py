@@ -53,13 +53,17 @@ def grasp_fit(
 
     ``u`` is the servo command relative to contact (degrees), ``y`` the force (N);
     ``max_zero`` as :func:`graspilc.sysid.fit_oe` (the paper's law inverts the model).
-    A first-order identified model (what its log supported) is fitted at first order.
+    A first-order identified model (what its log supported) is fitted at first order;
+    the search starts from the model so far alone.
     """
     u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
-    try:
-        m = sysid.fit_oe(u, y, 2, track.identified.size - 2, track.nk, track.dt, max_zero)
-        if track.kept.size < track.identified.size:
-            m = sysid.first_order(m, u, y)
+    known = track.identified if track.fused is None else track.fused
+    shape = sysid.ArxModel(2, known.size - 2, track.nk, track.dt, known)
+    try:  # searched from the model so far alone: it is the same plant
+        if track.kept.size < known.size:
+            m = sysid.first_order(shape, u, y, start=[1.0, known[0]])
+        else:
+            m = sysid.fit_oe(u, y, 2, shape.nb, track.nk, track.dt, max_zero, np.r_[1.0, known[:2]])
     except (IdentificationError, DataError) as exc:
         return str(exc)
     problems = sysid.model_problems(m, u.size * track.dt)

@@ -394,6 +394,7 @@ def fit_oe(
     nk: int = 1,
     dt: float = SAMPLE_PERIOD_S,
     max_zero: float | None = None,
+    start: npt.ArrayLike | None = None,
 ) -> ArxModel:
     """Output-error fit of ``y = z^-nk B/A u + offset``: least squares on the simulated
     response, not the one-step prediction.
@@ -419,6 +420,9 @@ def fit_oe(
         show it outside (:data:`ZERO_TEST`). A design that inverts the plant needs it
         inside the unit circle, and a zero near -1 is what the data show least, so noise
         puts it outside; a plant whose zero is really there keeps it.
+    start : array_like, optional
+        A stable denominator ``[1, a1 .. a_na]`` to search from alone (a model of the same
+        plant, known to be near), instead of the ARX estimate and :data:`OE_STARTS`.
 
     Returns
     -------
@@ -431,10 +435,18 @@ def fit_oe(
     if nk < 1 or na < 1:
         raise IdentificationError(f"expected na >= 1 and nk >= 1 for an OE fit, found {na}, {nk}")
     lag = arx.lag
-    phi, target = regressors(us, ys, na, nb, nk)
-    with_offset = np.linalg.lstsq(np.column_stack([phi, np.ones(target.size)]), target, rcond=None)
-    starts = [_stable(np.concatenate([[1.0], with_offset[0][:na]]))]
-    starts += [np.real(np.poly(np.full(na, p))) for p in OE_STARTS]
+    if start is not None:
+        starts = [_stable(np.asarray(start, dtype=float))]
+        if starts[0].size != na + 1:
+            raise IdentificationError(
+                f"expected a start denominator of {na + 1} coefficients, found {starts[0].size}"
+            )
+    else:
+        phi, target = regressors(us, ys, na, nb, nk)
+        cols = np.column_stack([phi, np.ones(target.size)])
+        with_offset = np.linalg.lstsq(cols, target, rcond=None)
+        starts = [_stable(np.concatenate([[1.0], with_offset[0][:na]]))]
+        starts += [np.real(np.poly(np.full(na, p))) for p in OE_STARTS]
 
     def search(bound: float | None) -> scipy.optimize.OptimizeResult:
         def residual(p: Array) -> Array:
@@ -603,10 +615,12 @@ def format_root(r: complex) -> str:
     return f"{r.real:.3f}" if abs(r.imag) < 1e-9 else f"{r.real:.3f}{r.imag:+.3f}j"
 
 
-def first_order(model: ArxModel, u: npt.ArrayLike, y: npt.ArrayLike) -> ArxModel:
+def first_order(
+    model: ArxModel, u: npt.ArrayLike, y: npt.ArrayLike, start: npt.ArrayLike | None = None
+) -> ArxModel:
     """First-order output-error fit of a log, written as ``model``'s (na, nb) structure
-    (``a2 = b2 = 0``; so is the covariance)."""
-    first = fit_oe(u, y, 1, 1, model.nk, model.dt)
+    (``a2 = b2 = 0``; so is the covariance); ``start`` as :func:`fit_oe`."""
+    first = fit_oe(u, y, 1, 1, model.nk, model.dt, start=start)
     theta = np.zeros(model.na + model.nb)
     theta[0], theta[model.na] = first.theta
     cov = np.zeros((theta.size, theta.size))
