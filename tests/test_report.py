@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from html.parser import HTMLParser
 from pathlib import Path
@@ -11,7 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
-from graspilc import convergence, ilc, youla
+from graspilc import convergence, ilc, reidentify, youla
 from graspilc.cli import app
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError, StoreError
@@ -20,6 +21,7 @@ from graspilc.report import FIGURE_KINDS, write_report
 from graspilc.store import Store
 from graspilc.store.records import DesignRecord, Iteration, ModelRecord
 from graspilc.sysid import ArxModel
+from graspilc.tuning import bandwidth_rad_s
 
 DT = 0.0568
 N = 90
@@ -75,11 +77,19 @@ def write_campaign(
         )
         for run, plant_gain in enumerate(PLANT_GAINS[: config.runs]):
             true_loop = convergence.closed_loop(P, d.C, plant_gain * (1.0 + 0.05 * oi))
+            # the model the run fits to its grasps (the servo command to the noiseless
+            # force: the plant times its gain)
+            track = reidentify.ModelTrack(np.array(THETA), 1, DT, bandwidth_rad_s(d.T), 0.1)
             uf = np.zeros(N)
             for j in range(stored[obj]):
-                force = apply(true_loop, r + uf) + rng.normal(0.0, NOISE_N, N)
+                clean = apply(true_loop, r + uf)
+                force = clean + rng.normal(0.0, NOISE_N, N)
                 error = r - force
                 bad = (obj, run, j) in failed
+                servo = apply(d.C, r + uf - clean)
+                fit = reidentify.grasp_fit(track, servo, force, 0.95)
+                if not bad and not isinstance(fit, str):
+                    track.observe(fit, j)
                 store.save_iteration(
                     cid,
                     Iteration(
@@ -90,12 +100,13 @@ def write_campaign(
                         DT * np.arange(N),
                         r,
                         force,
-                        apply(d.C, r + uf - force),
+                        servo,
                         uf,
                         error,
                         status="failed" if bad else "ok",
                         note="faults: FORCE_LIMIT" if bad else "",
                     ),
+                    guard={"model": track.to_dict()},
                 )
                 if not bad:
                     uf = law.update(uf, error)
@@ -221,6 +232,18 @@ def test_every_figure_is_written_as_png_and_svg_and_shown(full: tuple[Store, int
             assert b"<svg" in svg.read_bytes()[:1000], stem
             assert f"{stem}.png" in page.images and f"{stem}.svg" in page.links
     assert len(list(index.parent.glob("*.png"))) == 2 * len(FIGURE_KINDS)
+
+
+def test_the_model_path_figure_finds_each_runs_plant_gain(full: tuple[Store, int, Path]) -> None:
+    _, _, index = full
+    data = json.loads((index.parent / "model_path_spool_thumb.json").read_text(encoding="utf-8"))
+    # runs on 0.85, 1.0 and 1.15 x the identified plant: after two grasps the lowest and
+    # the highest fused models find those gains (grasps whose fit has a problem are
+    # passed over, so not every run has fused each grasp)
+    band = data["ratio_band"]
+    assert band["x"][1] == 1
+    assert_allclose([band["low"][1], band["high"][1]], [0.85, 1.15], rtol=0.03)
+    assert "redesigned" not in data  # no run was redesigned: the tracks were only stored
 
 
 def test_error_norm_table_equals_the_store_statistics(full: tuple[Store, int, Path]) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graspilc import ilc, planning
+from graspilc.campaign import model_path
 from graspilc.config import CampaignConfig, WarmEntry
 from graspilc.errors import DataError
 from graspilc.library import entries
@@ -60,6 +61,8 @@ class Pair:
     design: DesignRecord | None
     runs: dict[int, dict[int, Iteration]]
     stats: list[IterationStats]
+    model_path: dict[str, Any] | None = None
+    """The model the runs fitted to their grasps (:func:`graspilc.campaign.model_path`)."""
 
     @property
     def label(self) -> str:
@@ -111,6 +114,7 @@ def collect(store: Store, campaign_id: int) -> Report:
     objects = _names([*config.get("objects", []), *info.objects, *(o for o, _ in grouped)])
     fingers = _names([*config.get("fingers", []), *(f for _, f in grouped)])
     configured = {(o, f) for o in config.get("objects", []) for f in config.get("fingers", [])}
+    run_info = store.runs(campaign_id)
     pairs = []
     for obj in objects:
         for finger in fingers:
@@ -123,6 +127,7 @@ def collect(store: Store, campaign_id: int) -> Report:
                 [s for s in stats if (s.object, s.finger) == (obj, finger)],
             )
             if pair.model or pair.design or pair.runs or (obj, finger) in configured:
+                pair.model_path = model_path(store, campaign_id, obj, finger, run_info)
                 pairs.append(pair)
     if not any(p.model or p.design or p.runs for p in pairs):
         raise DataError(
@@ -130,7 +135,7 @@ def collect(store: Store, campaign_id: int) -> Report:
             "identified model, a design or a stored iteration, found none; run or resume "
             "the campaign first, or pick another id (`graspilc runs list`)"
         )
-    return Report(info, pairs, store.runs(campaign_id), library=entries(store, campaign_id))
+    return Report(info, pairs, run_info, library=entries(store, campaign_id))
 
 
 def format_ranges(values: Sequence[int]) -> str:

@@ -13,6 +13,10 @@ and its caption; only ``ok`` iterations are drawn:
 :func:`error_time_figure`
     Mean tracking error (N) over time (s) for iterations :data:`TIME_ITERATIONS`, with
     the min-max band over the learning runs.
+:func:`model_path_figure`
+    The model the runs fitted to their learning grasps: ``|P|`` at T's bandwidth over the
+    identified model's per iteration (median, min-max over runs), the design's stated
+    uncertainty around 1, and the grasps after which a run redesigned its learning filter.
 :func:`error_norm_figure`
     Mean error norm ``||e||_2`` (N) per iteration with the min-max band over runs, and
     the norm the convergence analysis predicts from the measured iteration 0 with the
@@ -56,6 +60,7 @@ __all__ = [
     "force_time_figure",
     "feedforward_figure",
     "error_norm_figure",
+    "model_path_figure",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -353,3 +358,48 @@ def error_norm_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, s
     ax.set_title(f"{p.label}: error norm over iterations")
     ax.legend(loc="best")
     return fig, "Mean error norm per iteration over the ok runs, with the min-max band." + note
+
+
+def model_path_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, str]:
+    """Where the learning grasps moved the model, against the design's uncertainty."""
+    path = p.model_path
+    if not path or not path["ratios"]:
+        raise DataError(f"{p.label}: expected a model fitted to the learning grasps, found none")
+    k, low, mid, high = (np.array(c, dtype=float) for c in zip(*path["ratios"], strict=True))
+    fig, (ax,) = new_figure()
+    plot_band(ax, data, "ratio_band", k, low, high, "C0", label="min-max over runs")
+    plot_line(ax, data, "ratio_median", k, mid, color="C0", marker="o", label="median")
+    learning = (p.design.checks.get("learning") if p.design else None) or {}
+    gain_error = learning.get("uncertainty", {}).get("gain_error")
+    if gain_error is not None:
+        for bound in (1 - gain_error, 1 + gain_error):
+            ax.axhline(bound, color="0.4", lw=0.8, ls=":")
+        data["stated_gain_error"] = gain_error
+    ax.axhline(1.0, color="0.6", lw=0.8)
+    redesigns = sorted(j for js in path["redesigned"].values() for j in js)
+    if redesigns:
+        js, counts = np.unique(redesigns, return_counts=True)
+        at = np.interp(js, k, mid)
+        plot_line(
+            ax,
+            data,
+            "redesigned",
+            js,
+            at,
+            "v",
+            color="C3",
+            markersize=9,
+            label="learning filter redesigned (after)",
+        )
+        data["redesign_runs"] = {"iteration": js, "runs": counts}
+    ax.set_xlabel("iteration (grasp fused)")
+    ax.set_ylabel("|P| at T's bandwidth / identified")
+    ax.legend(loc="best", fontsize="small")
+    n = len(path["redesigned"])
+    caption = (
+        f"{p.label}: the model fitted to each run's learning grasps (output-error fits fused "
+        f"over the run), as |P| at the bandwidth of T over the identified model's; dotted: "
+        f"the design's stated uncertainty. {n} of {path['runs']} runs redesigned their "
+        "learning filter for it."
+    )
+    return fig, caption

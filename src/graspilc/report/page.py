@@ -26,6 +26,9 @@ object and finger the figures are, named ``{kind}_{object}_{finger}.png`` / ``.s
 ``error_time``
     Mean tracking error (N) over time (s) for iterations 0, 1 and 2, with the min-max
     band over the learning runs (``ok`` iterations only).
+``model_path``
+    The model the runs fitted to their learning grasps against the identified one
+    (``|P|`` at T's bandwidth), the design's stated uncertainty, and the redesigns.
 ``error_norm``
     Mean error norm ``||e||_2`` (N) per iteration with the min-max band over runs, and
     the norm the convergence analysis predicts from the measured iteration 0 (with the
@@ -67,6 +70,7 @@ from graspilc.report.learning_figures import (
     error_time_figure,
     feedforward_figure,
     force_time_figure,
+    model_path_figure,
 )
 from graspilc.report.plotting import STYLE, Sidecar, save_figure, slug
 from graspilc.report.tables import (
@@ -91,6 +95,7 @@ FIGURE_KINDS: tuple[str, ...] = (
     "force_time",
     "feedforward",
     "error_time",
+    "model_path",
     "error_norm",
 )
 """Figures drawn per object and finger, in page order; files ``{kind}_{object}_{finger}``."""
@@ -103,6 +108,7 @@ FIGURE_MAKERS: dict[str, Callable[[Pair, Report, Sidecar], tuple[Figure, str]]] 
     "force_time": force_time_figure,
     "feedforward": feedforward_figure,
     "error_time": error_time_figure,
+    "model_path": model_path_figure,
     "error_norm": error_norm_figure,
 }
 """The function drawing each figure kind: ``(pair, report, sidecar) -> (figure, caption)``."""
@@ -120,6 +126,7 @@ def _draw(report: Report, folder: Path) -> None:
             "force_time": bool(p.runs),
             "feedforward": bool(p.runs),
             "error_time": bool(p.runs),
+            "model_path": bool(p.model_path and p.model_path["ratios"]),
             "error_norm": bool(p.runs),
         }
         figures = report.figures.setdefault((p.object, p.finger), [])
