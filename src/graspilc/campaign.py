@@ -495,11 +495,11 @@ def model_path(
 
     ``ratios`` has, per iteration, ``[iteration, min, median, max]`` over the runs that
     fused that grasp of ``|P|`` at T's bandwidth of the fused model over the identified
-    one's; ``redesigned`` the iterations whose grasp redesigned a run's learning filter,
-    by run.
+    one's; ``redesigned`` a ``[run, iteration]`` pair for every grasp after which a run
+    redesigned its learning filter (JSON-ready).
     """
     by_iteration: dict[int, list[float]] = {}
-    redesigned: dict[int, list[int]] = {}
+    redesigned: list[list[int]] = []
     tracked = 0
     for r in runs:
         if r.object != obj or r.finger != finger:
@@ -512,7 +512,7 @@ def model_path(
         for j, ratio, redesign in track["path"]:
             by_iteration.setdefault(int(j), []).append(float(ratio))
             if redesign:
-                redesigned.setdefault(r.run, []).append(int(j))
+                redesigned.append([r.run, int(j)])
     if not tracked:
         return None
     ratios = [[j, min(v), float(np.median(v)), max(v)] for j, v in sorted(by_iteration.items())]

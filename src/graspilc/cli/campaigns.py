@@ -360,16 +360,18 @@ def run(
 def describe_model_path(path: dict[str, Any]) -> str:
     """One line on the model the runs learned from their grasps (campaign.model_path)."""
     j, lo, mid, hi = path["ratios"][-1]
-    redesigned = path["redesigned"]
-    when = sorted(js[0] for js in redesigned.values())
+    first: dict[int, int] = {}
+    for run, after in path["redesigned"]:
+        first.setdefault(run, after)
+    when = sorted(first.values())
     text = (
         f"the learning grasps' model has {mid:.2f} x the identified gain at T's bandwidth "
         f"after iteration {j} (runs {lo:.2f}-{hi:.2f})"
     )
-    if not redesigned:
+    if not first:
         return text + "; within the design's uncertainty, the learning filter kept"
     return text + (
-        f"; the learning filter was redesigned for it in {len(redesigned)} of {path['runs']} "
+        f"; the learning filter was redesigned for it in {len(first)} of {path['runs']} "
         f"runs, first after iteration {when[0]}" + ("" if when[0] == when[-1] else f"-{when[-1]}")
     )
 

@@ -376,7 +376,7 @@ def model_path_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, s
             ax.axhline(bound, color="0.4", lw=0.8, ls=":")
         data["stated_gain_error"] = gain_error
     ax.axhline(1.0, color="0.6", lw=0.8)
-    redesigns = sorted(j for js in path["redesigned"].values() for j in js)
+    redesigns = sorted(j for _, j in path["redesigned"])
     if redesigns:
         js, counts = np.unique(redesigns, return_counts=True)
         at = np.interp(js, k, mid)
@@ -395,7 +395,7 @@ def model_path_figure(p: Pair, report: Report, data: Sidecar) -> tuple[Figure, s
     ax.set_xlabel("iteration (grasp fused)")
     ax.set_ylabel("|P| at T's bandwidth / identified")
     ax.legend(loc="best", fontsize="small")
-    n = len(path["redesigned"])
+    n = len({run for run, _ in path["redesigned"]})
     caption = (
         f"{p.label}: the model fitted to each run's learning grasps (output-error fits fused "
         f"over the run), as |P| at the bandwidth of T over the identified model's; dotted: "
