@@ -11,6 +11,7 @@ options of ``benchmarks/run.py``). A measurement, not a test.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
@@ -31,7 +32,8 @@ def section(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
 
     "after": the default campaign (servo frames restarted at every tick with the pulse
     dither, D and gain schedule designed from the model); "before": the previous firmware
-    (free-running 20 ms frames, no dither) and the previous fixed law (γ = 1, D 2 Hz).
+    (free-running 20 ms frames, no dither) and the previous fixed law (γ = 1, D 2 Hz, the
+    identified model kept).
     For each, run 0's last feedforward is replayed ``floor_replays`` times per object
     (:func:`graspilc.floor.campaign_floor`); each law of section 2 is judged against the
     "after" floor when ``results`` has section 2 (``"learning"``).
@@ -45,7 +47,7 @@ def section(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
         "after": (CampaignConfig(runs=plan.floor_runs, divergence_growth=NO_GUARD), None),
         "before": (
             CampaignConfig(runs=plan.floor_runs, divergence_growth=NO_GUARD, cutoff_hz=2.0,
-                           decay_from=None),
+                           decay_from=None, reidentify=False),
             old_board,
         ),
     }
@@ -60,7 +62,9 @@ def section(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
             for obj in config.objects:
                 fl = campaign_floor(store, cid, obj, plan.floor_replays, 0,
                                     make_hand)["fingers"]["thumb"]
-                means = [i["error_norm_mean"] for i in summary["objects"][obj]["iterations"]]
+                # an iteration where every run failed has no mean: NaN in the tables
+                means = [math.nan if i["error_norm_mean"] is None else i["error_norm_mean"]
+                         for i in summary["objects"][obj]["iterations"]]
                 objects[obj] = fl | {"mean": means, "first_over_initial": means[1] / means[0]}
         out["cases"][name] = {"objects": objects}
     floors = {o: v["floor_n"] for o, v in out["cases"]["after"]["objects"].items()}

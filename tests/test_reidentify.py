@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from graspilc import campaign, reidentify, scheduler, tuning
+from graspilc import campaign, reidentify, scheduler, sysid, tuning
 from graspilc.cli import app
 from graspilc.config import make_config
 from graspilc.errors import DataError
@@ -132,7 +132,8 @@ def test_a_track_round_trips_and_a_damaged_one_is_named(identified):
     track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.1)
     fit = reidentify.grasp_fit(track, identified.u, identified.y, 0.95)
     assert not isinstance(fit, str)
-    assert track.observe(fit, 1) is None  # one grasp never redesigns
+    # one grasp never redesigns: there is nothing fused before it for it to confirm
+    assert track.observe(fit, identified.u, identified.y, 1) is None
     back = reidentify.ModelTrack.from_dict(json.loads(json.dumps(track.to_dict())))
     np.testing.assert_array_equal(back.fused, track.fused)
     assert back.path == track.path
@@ -172,3 +173,33 @@ def test_a_moved_model_no_law_can_be_made_for_keeps_the_law(identified, monkeypa
     assert not any(redesign for _, _, redesign in model["path"])
     for (a, _), (b, _) in zip(grasps, learned(wrong, reid=False), strict=True):
         np.testing.assert_array_equal(a.feedforward, b.feedforward)
+
+
+def test_grasps_that_do_not_follow_the_servo_are_refuted_by_the_staircase(identified):
+    """A servo stuck in its dead band: the command moves, the force hardly does (a
+    twentieth of the model's gain). The fresh grasps confirm that tiny gain; the
+    identification's staircase refutes it, so the law is never redesigned for it."""
+    rng = np.random.default_rng(3)
+    model = sysid.ArxModel(2, 2, 1, identified.dt, identified.theta)
+    n = 90
+    grasps = []
+    for _ in range(4):
+        u = np.cumsum(rng.normal(0.0, 0.3, n))  # a wandering command (degrees)
+        y = 5.0 + 0.05 * model.simulate(u, np.zeros(n)) + rng.normal(0.0, 0.02, n)
+        grasps.append((u, y))
+
+    def redesigns(staircase):
+        track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.1)
+        track.staircase = staircase
+        found = []
+        for j, (u, y) in enumerate(grasps):
+            fit = reidentify.grasp_fit(track, u, y, 0.95)
+            assert not isinstance(fit, str), fit
+            if track.observe(fit, u, y, j) is not None:
+                found.append(j)
+        return found, track.ratio(track.fused)
+
+    blind, ratio = redesigns(None)
+    assert ratio == pytest.approx(0.05, rel=0.2) and blind  # the grasps alone would redesign
+    refuted, _ = redesigns((identified.u, identified.y))
+    assert refuted == []

@@ -88,8 +88,8 @@ def write_campaign(
                 bad = (obj, run, j) in failed
                 servo = apply(d.C, r + uf - clean)
                 fit = reidentify.grasp_fit(track, servo, force, 0.95)
-                if not bad and not isinstance(fit, str):
-                    track.observe(fit, j)
+                if not bad:
+                    track.observe(None if isinstance(fit, str) else fit, servo, force, j)
                 store.save_iteration(
                     cid,
                     Iteration(

@@ -86,8 +86,10 @@ def learn(
             norms[i] = list(guard_state.pop("norms", []))
             stored_track = guard_state.pop("model", None)
             guards[i] = divergence.DivergenceGuard.from_dict(guard_state)
-            if tracks[i] is not None and stored_track is not None:
+            template = tracks[i]
+            if template is not None and stored_track is not None:
                 restored = tracks[i] = reidentify.ModelTrack.from_dict(stored_track)
+                restored.staircase = template.staircase
                 plans[i] = _relearned(config, hand, plans[i], plan.reference[i], restored)
             if s.feedforward is not None and s.error is not None:
                 good = last_good[i] = (s.feedforward, s.error, s.memory_iteration or 0)
@@ -185,15 +187,16 @@ def _observe(
     """Fuse finger ``i`` of good grasp ``j`` into its run's model: the plan to learn on
     with, redesigned once the model has moved (:mod:`graspilc.reidentify`)."""
     max_zero = MAX_ZERO if config.law == "paper" else None
-    fit = reidentify.grasp_fit(track, log.servo_deg[i], log.force_n[i], max_zero)
-    theta = None if isinstance(fit, str) else track.observe(fit, j)
+    u, y = log.servo_deg[i], log.force_n[i]
+    fit = reidentify.grasp_fit(track, u, y, max_zero)
+    theta = track.observe(None if isinstance(fit, str) else fit, u, y, j)
     if theta is None:
         return plan
     try:
         new = redesigned(config, plan, track.model(theta), reference, hand.limits)
     except DesignError:  # e.g. a fused zero the law cannot invert: keep the law
         return plan
-    track.adopt(theta)
+    track.adopt(theta, j)
     return new
 
 

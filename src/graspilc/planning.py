@@ -377,6 +377,7 @@ def model_track(
         m.dt,
         tuning.bandwidth_rad_s(d.T),
         gain_error,
+        staircase=(np.asarray(m.u, dtype=float), np.asarray(m.y, dtype=float)),
     )
 
 

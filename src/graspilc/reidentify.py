@@ -11,11 +11,16 @@ over. The fits are fused recursively in information form, ``θ = (Σ I_j)⁻¹ �
 one level up, a grasp at a time.
 
 The design's stated uncertainty is a relative error of ``|P|`` at the bandwidth of T
-(:func:`graspilc.tuning.fit_uncertainty`). Once the fused model of at least
-:data:`MIN_GRASPS` grasps lies outside it, the learning filter is redesigned for the loop
-the grasps show, ``T = P C / (1 + P C)`` with the run's own C (:func:`loop_design`), and
-the law takes effect with the next update; D and the gain schedule stay as designed. A
-fused model no law can be made for (a zero the law cannot invert) is kept, the law too.
+(:func:`graspilc.tuning.fit_uncertainty`). Once the fused model lies outside it, and a
+grasp it was not fitted on (the next one) confirms it, explaining that grasp better than
+the law's own model does and by at least :data:`MIN_FIT_PERCENT`, and the identification
+staircase does not refute it (explained at least as well), the learning filter is
+redesigned for the loop the grasps show, ``T = P C / (1 + P C)`` with the run's own C
+(:func:`loop_design`), and the law takes effect with the next update; D and the gain
+schedule stay as designed. The two checks keep a finger that does not follow a linear
+model (a servo sticking in its dead band, whose grasps show a gain of a twentieth) from
+redesigning for it. A fused model no law can be made for (a zero the law cannot invert)
+is kept, the law too.
 C stays: the feedforward learned so far is learned through this loop, and a grasp has
 shown that C holds the real finger; a new C would change the loop under it.
 """
@@ -34,15 +39,14 @@ from graspilc import sysid, youla
 from graspilc.errors import DataError, IdentificationError
 from graspilc.lti import freq_response, make_tf
 
-__all__ = ["MIN_GRASPS", "MIN_FIT_PERCENT", "grasp_fit", "ModelTrack", "loop_design"]
+__all__ = ["MIN_FIT_PERCENT", "grasp_fit", "ModelTrack", "loop_design"]
 
 Array = npt.NDArray[np.float64]
 
-MIN_GRASPS = 2
-"""Grasps fused before the model may redesign the law (one grasp's fit can be off)."""
 MIN_FIT_PERCENT = 50.0
 """A grasp whose own simulation fit is below this is not fused (it did not follow a
-linear model: a slip, a grasp at its torque limit)."""
+linear model: a slip, a grasp at its torque limit), and a fused model must explain a
+grasp it was not fitted on at least this well to be designed for."""
 
 
 def grasp_fit(
@@ -73,11 +77,6 @@ def grasp_fit(
     if not fit >= MIN_FIT_PERCENT:
         return f"fit {fit:.0f} % < {MIN_FIT_PERCENT:.0f} %"
     return m
-
-
-def _gain(theta: Array, nk: int, dt: float, w: float) -> complex:
-    m = sysid.ArxModel(2, theta.size - 2, nk, dt, theta)
-    return complex(freq_response(m.tf, np.array([w]))[0])
 
 
 @dataclass
@@ -118,6 +117,9 @@ class ModelTrack:
     designed: Array | None = None
     since: int | None = None
     path: list[list[Any]] = field(default_factory=list)
+    staircase: tuple[Array, Array] | None = field(default=None, repr=False, compare=False)
+    """The identification log (servo, force): a model it refutes is not designed for
+    (from the plan, never stored with the track)."""
 
     @property
     def kept(self) -> npt.NDArray[np.intp]:
@@ -141,38 +143,63 @@ class ModelTrack:
         """``|P|`` at the bandwidth for ``theta`` over ``reference``'s (default: the
         identified model's)."""
         ref = self.identified if reference is None else reference
-        w = self.bandwidth_rad_s
-        return abs(_gain(theta, self.nk, self.dt, w)) / abs(_gain(ref, self.nk, self.dt, w))
+        w = np.array([self.bandwidth_rad_s])
+        mine, theirs = (abs(complex(freq_response(self._arx(t).tf, w)[0])) for t in (theta, ref))
+        return mine / theirs
 
-    def observe(self, fit: sysid.ArxModel, iteration: int) -> Array | None:
-        """Fuse one grasp's fit; the fused ``θ`` when it has left the stated uncertainty
-        of the model the law was designed for (to redesign for, then :meth:`adopt`),
-        else None."""
-        k = self.kept
-        info = np.linalg.inv(fit.covariance[np.ix_(k, k)])
-        info = 0.5 * (info + info.T)
-        if self.grasps:
-            self.information = self.information + info
-            self.weighted = self.weighted + info @ fit.theta[k]
-        else:
-            self.information, self.weighted = info, info @ fit.theta[k]
-        self.grasps += 1
-        theta = self.fused
-        assert theta is not None
-        self.path.append([iteration, self.ratio(theta), False])
-        moved = abs(self.ratio(theta, self.designed) - 1.0) > self.gain_error
-        # a sum of stable fits may not be stable
-        stable = bool(np.all(np.abs(np.roots(np.r_[1.0, theta[:2]])) < 1.0))
-        return theta if self.grasps >= MIN_GRASPS and moved and stable else None
+    def observe(
+        self, fit: sysid.ArxModel | None, u: Array, y: Array, iteration: int
+    ) -> Array | None:
+        """One good grasp: the fused model to redesign for, or None; then the grasp's fit
+        (None: it had a problem) is fused.
 
-    def adopt(self, theta: Array) -> None:
-        """The law was redesigned for ``theta`` after the grasp just observed."""
-        self.designed, self.since = theta, self.path[-1][0] + 1
-        self.path[-1][2] = True
+        The model returned is the fused model of the grasps before this one, when it has
+        left the stated uncertainty of the model the law was designed for, this grasp,
+        which it was not fitted on, confirms it (:data:`MIN_FIT_PERCENT`, and better than
+        the law's model), and the identification log does not refute it (explained to
+        :data:`MIN_FIT_PERCENT` at least); call :meth:`adopt` once its law is made.
+        """
+        before = self.fused
+        confirmed = None
+        if before is not None and abs(self.ratio(before, self.designed) - 1.0) > self.gain_error:
+            law = self.identified if self.designed is None else self.designed
+            fresh, old = (sysid.validation_fit_percent(self._arx(th), u, y) for th in (before, law))
+            # ... nor refuted by the identification's large steps (a servo stuck in its
+            # dead band shows the grasps a tiny gain the staircase does not have)
+            steps = (
+                MIN_FIT_PERCENT
+                if self.staircase is None
+                else sysid.validation_fit_percent(self._arx(before), *self.staircase)
+            )
+            if fresh >= MIN_FIT_PERCENT and fresh > old and steps >= MIN_FIT_PERCENT:
+                confirmed = before
+        if fit is not None:
+            k = self.kept
+            info = np.linalg.inv(fit.covariance[np.ix_(k, k)])
+            info = 0.5 * (info + info.T)
+            if self.grasps:
+                self.information = self.information + info
+                self.weighted = self.weighted + info @ fit.theta[k]
+            else:
+                self.information, self.weighted = info, info @ fit.theta[k]
+            self.grasps += 1
+        after = self.fused
+        if after is not None:
+            self.path.append([iteration, self.ratio(after), False])
+        return confirmed
+
+    def _arx(self, theta: Array) -> sysid.ArxModel:
+        return sysid.ArxModel(2, theta.size - 2, self.nk, self.dt, theta)
+
+    def adopt(self, theta: Array, iteration: int) -> None:
+        """The law was redesigned for ``theta`` after grasp ``iteration``."""
+        self.designed, self.since = theta, iteration + 1
+        if self.path and self.path[-1][0] == iteration:
+            self.path[-1][2] = True
 
     def model(self, theta: Array) -> control.TransferFunction:
         """The plant of ``theta`` (the identified model's structure)."""
-        m = sysid.ArxModel(2, theta.size - 2, self.nk, self.dt, theta)
+        m = self._arx(theta)
         return make_tf(m.num, m.den, self.dt)
 
     def to_dict(self) -> dict[str, Any]:
