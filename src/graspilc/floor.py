@@ -9,6 +9,13 @@ run is therefore ``sqrt(|ē[:d]|² + F²)``: the error norm left when everything
 repeatable and reachable has been learned. A law that learns from each single grasp
 with gain 1 settles near ``sqrt(|ē[:d]|² + 2 F²)`` (it re-learns each grasp's
 non-repeating part); one whose gain decreases averages it out toward the floor.
+
+K must be large enough to see the rare grasps that carry much of F: on the MuJoCo ball a
+contact read a sample late (the first force 0.45-0.52 N above the reference instead of
+0-0.23 N) happens in about 2.5 % of grasps and makes that grasp's error norm 1.33 N
+against 0.48-0.67 N. Ten replays miss every such grasp three times in four and put the
+floor 12 % low (0.478 N against 0.537 N from 40 and 0.542 N from 80 replays); the
+default is therefore 40.
 """
 
 from __future__ import annotations
@@ -162,7 +169,7 @@ def campaign_floor(
     store: Store,
     cid: int,
     object_name: str,
-    grasps: int = 10,
+    grasps: int = 40,
     run: int = 0,
     hand_factory: Callable[[CampaignConfig, str], Hand] | None = None,
     progress: Callable[[int], None] | None = None,

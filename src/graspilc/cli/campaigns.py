@@ -389,7 +389,7 @@ def floor(
     object_: list[str] | None = typer.Option(
         None, "--object", help="Object (repeat for several; default: every object)."
     ),
-    grasps: int = typer.Option(10, help="Replays K of the learned feedforward (>= 2)."),
+    grasps: int = typer.Option(40, help="Replays K of the learned feedforward (>= 2)."),
     run: int = typer.Option(0, help="Learning run whose last feedforward is replayed."),
     store: str | None = typer.Option(None, "--store", help="Experiment store (graspilc.sqlite)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
