@@ -442,6 +442,17 @@ def predict(
             cs = command_maps[i]
             DU, gram_u = _kept(("command", _coefficients(cs), n), _lifted_gram, cs, n, Dl)
         trial = noise_std_n**2 * float(np.sum(DU * DU)) if DU is not None else 0.0
+
+        # where the updates so far are kept, so is the state they lead to (_STATES)
+        state: tuple[Any, ...] | None = (
+            "start",
+            loop_key,
+            e0.tobytes(),
+            noise_std_n,
+            q_std,
+            None if V is None else _coefficients(q_maps[i]),
+        )
+        lifted_loop = _LiftedLoop(Tl, W, e0, noise_std_n, V, q_std)
         for j in range(iterations + 1):
             em = e0 - Tl @ mean
             free[j] = float(np.linalg.norm(em))
@@ -455,16 +466,48 @@ def predict(
             if j == iterations:
                 break
             update = updates[j]
-            M, BB = _kept_step(update, loop_key, Tl, W)
-            G = update.error_map
-            mean = M @ mean + G @ e0
-            if noisy:  # X_0 = 0: X_1 is the noise alone
-                X = noise_std_n**2 * BB if j == 0 else M @ X @ M.T + noise_std_n**2 * BB
-                if V is not None:
-                    Bq = G @ V
-                    X = X + q_std**2 * (Bq @ Bq.T)
+            if state is None or update.key is None:
+                state = None
+                mean, X = _advance(update, loop_key, lifted_loop, mean, X, j == 0)
+            else:
+                state = (state, update.key, update.gain)
+                step = (update, loop_key, lifted_loop, mean, X, j == 0)
+                mean, X = _STATES.get(state, _advance, *step)
         out.append(Prediction(rms, free, float(noise_std_n), rough_f, rough_u))
     return out[0] if isinstance(true_loop, control.TransferFunction) else out
+
+
+@dataclass(frozen=True)
+class _LiftedLoop:
+    """One loop's lifted T, ``W = I - T``, start error e0 and the noise that enters."""
+
+    T: Array
+    W: Array
+    e0: Array
+    std_n: float
+    """Sensor noise σ (N)."""
+    input_map: Array | None
+    input_std: float
+
+
+def _advance(
+    update: _Update,
+    loop_key: tuple[Any, ...],
+    loop: _LiftedLoop,
+    mean: Array,
+    X: Array,
+    first: bool,
+) -> tuple[Array, Array]:
+    """The feedforward's mean and covariance after one more update."""
+    M, BB = _kept_step(update, loop_key, loop.T, loop.W)
+    G = update.error_map
+    mean = M @ mean + G @ loop.e0
+    if loop.std_n > 0 or loop.input_std > 0:  # X_0 = 0: X_1 is the noise alone
+        X = loop.std_n**2 * BB if first else M @ X @ M.T + loop.std_n**2 * BB
+        if loop.input_map is not None:
+            Bq = G @ loop.input_map
+            X = X + loop.input_std**2 * (Bq @ Bq.T)
+    return mean, X
 
 
 @dataclass(frozen=True)
@@ -537,39 +580,52 @@ def _lifted_gram(
     return A, A.T @ A
 
 
-_KEPT: dict[tuple[Any, ...], tuple[Array, ...]] = {}
-_KEPT_BYTES = 16 * 2**20
-"""Most memory the lifted matrices kept between predictions take (bytes)."""
-_KEPT_LOCK = threading.Lock()
-_kept_bytes = 0
+class _Kept:
+    """Arrays computed once per key and kept read-only; the least recently used are
+    forgotten past a byte budget. Thread-safe (designs may run in threads)."""
+
+    def __init__(self, budget_bytes: int) -> None:
+        self.budget_bytes = budget_bytes
+        self._arrays: dict[tuple[Any, ...], tuple[Array, ...]] = {}
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple[Any, ...], compute: Callable[..., Any], *args: Any) -> Any:
+        """``compute(*args)`` (an array or a tuple of arrays), once per key."""
+        with self._lock:
+            kept = self._arrays.pop(key, None)
+            if kept is not None:  # the most recently used last: forgotten last
+                self._arrays[key] = kept
+        if kept is not None:
+            return kept if len(kept) > 1 else kept[0]
+        value = compute(*args)
+        arrays = value if isinstance(value, tuple) else (value,)
+        for a in arrays:
+            a.flags.writeable = False
+        size = sum(a.nbytes for a in arrays)
+        with self._lock:
+            if key not in self._arrays and size <= self.budget_bytes:
+                while self._arrays and self._bytes + size > self.budget_bytes:
+                    self._bytes -= sum(a.nbytes for a in self._arrays.pop(next(iter(self._arrays))))
+                self._arrays[key] = arrays
+                self._bytes += size
+        return value
+
+    def clear(self) -> None:
+        """Forget everything (a benchmark's cold start)."""
+        with self._lock:
+            self._arrays.clear()
+            self._bytes = 0
 
 
-def _kept(key: tuple[Any, ...], compute: Callable[..., Any], *args: Any) -> Any:
-    """``compute(*args)`` (an array or a tuple of arrays), once per key; read-only.
-
-    What a prediction lifts depends only on coefficients, trial length and gain (the key),
-    and a learning design predicts many laws on the same few loops; the least recently
-    used are forgotten past :data:`_KEPT_BYTES`.
-    """
-    with _KEPT_LOCK:
-        kept = _KEPT.pop(key, None)
-        if kept is not None:  # the most recently used last: forgotten last
-            _KEPT[key] = kept
-    if kept is not None:
-        return kept if len(kept) > 1 else kept[0]
-    value = compute(*args)
-    arrays = value if isinstance(value, tuple) else (value,)
-    for a in arrays:
-        a.flags.writeable = False
-    size = sum(a.nbytes for a in arrays)
-    global _kept_bytes
-    with _KEPT_LOCK:
-        if key not in _KEPT and size <= _KEPT_BYTES:
-            while _KEPT and _kept_bytes + size > _KEPT_BYTES:
-                _kept_bytes -= sum(a.nbytes for a in _KEPT.pop(next(iter(_KEPT))))
-            _KEPT[key] = arrays
-            _kept_bytes += size
-    return value
+_LIFTED = _Kept(16 * 2**20)
+"""What a prediction lifts: it depends only on coefficients, trial length and gain (the
+key), and a learning design predicts many laws on the same few loops."""
+_STATES = _Kept(4 * 2**20)
+"""The feedforward's mean and covariance after each update, keyed by the loop, the start,
+the noise and the updates so far: the gain schedules of one D share their first updates
+(a design predicts them one after the other)."""
+_kept = _LIFTED.get
 
 
 def _rms_of(mean_of_ax: Array, X: Array, gram: Array, n: int) -> float:

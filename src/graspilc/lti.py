@@ -11,8 +11,6 @@ lifted matrix of an operator from its action on unit impulses.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import control
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +31,6 @@ __all__ = [
     "freq_response",
     "nyquist_grid",
     "apply",
-    "operator_matrix",
     "lifted",
     "dc_gain",
     "balanced_truncation",
@@ -48,6 +45,8 @@ Poly = npt.ArrayLike
 def trim(poly: Poly, tol: float = 0.0) -> Array:
     """Drop leading coefficients whose magnitude is at most ``tol`` (keep at least one)."""
     p = np.atleast_1d(np.asarray(poly, dtype=float))
+    if p.size and abs(p[0]) > tol:  # the usual case, without a search
+        return p
     nz = np.flatnonzero(np.abs(p) > tol)
     return p[nz[0] :] if nz.size else np.zeros(1)
 
@@ -213,23 +212,13 @@ def apply(G: control.TransferFunction, x: npt.ArrayLike) -> Array:
     return np.asarray(y, dtype=float)
 
 
-def operator_matrix(operator: Callable[[Array], Array], n_samples: int) -> Array:
-    """Lifted matrix of a linear operator on length-N arrays, one unit impulse per column.
-
-    Parameters
-    ----------
-    operator : callable
-        Maps a length-N array to a length-N array (linear, as the code applies it).
-    n_samples : int
-        Trial length N.
-    """
-    eye = np.eye(n_samples)
-    return np.column_stack([operator(eye[:, k]) for k in range(n_samples)])
-
-
 def lifted(G: control.TransferFunction, n_samples: int) -> Array:
-    """Lifted (Toeplitz) matrix of G over N samples, end policy of :func:`apply` included."""
-    return operator_matrix(lambda v: apply(G, v), n_samples)
+    """Lifted (Toeplitz) matrix of G over N samples, end policy of :func:`apply` included.
+
+    Column k is G's response to a unit impulse at sample k: all N impulses filtered in
+    one call, as the rows of the identity.
+    """
+    return np.ascontiguousarray(apply(G, np.eye(n_samples)).T)
 
 
 def dc_gain(G: control.TransferFunction) -> float:
