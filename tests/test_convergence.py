@@ -202,3 +202,33 @@ def test_plot_returns_figure_and_axes(paper_design):
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     assert buf.getvalue()[:4] == b"\x89PNG"
+
+
+def test_schedules_sharing_their_first_updates_predict_as_each_alone() -> None:
+    """A decaying schedule predicted after the constant one (whose first updates it shares,
+    kept in convergence._STATES) predicts exactly what it predicts cold."""
+    dt = 0.0568
+    d = design(
+        make_tf([0.7902, 0.6208], [1, -0.9748, 0.3442], dt), target_from_poles((-3, -3), dt, 1)
+    )
+    loops = [convergence.closed_loop(d.P, d.C, g) for g in (0.7, 1.0, 1.3)]
+    r = np.minimum(np.arange(90) / 9.0, 1.0) * 10.0
+    D = ilc.lowpass(4.0, 2, dt)
+    constant = ilc.LearningLaw(d.L, D, 1.0)
+    decaying = ilc.LearningLaw(d.L, D, 1.0, decay_from=3)
+
+    def norms(law: ilc.LearningLaw) -> list[list[float]]:
+        preds = convergence.predict(law, loops, r, 6, 0.05)
+        assert isinstance(preds, list)
+        return [p.error_norms.tolist() + p.feedforward_roughness.tolist() for p in preds]
+
+    convergence._LIFTED.clear()
+    convergence._STATES.clear()
+    cold = norms(decaying)
+    convergence._LIFTED.clear()
+    convergence._STATES.clear()
+    norms(constant)
+    shared = len(convergence._STATES._arrays)
+    assert shared == 3 * 6  # every state of the constant schedule, per loop
+    assert norms(decaying) == cold
+    assert len(convergence._STATES._arrays) == shared + 3 * 3  # three updates differ
