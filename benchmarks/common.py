@@ -81,7 +81,7 @@ class Plan:
     robust_iterations: int
     robust_settings: tuple[tuple[float, float | None], ...]
     floor_runs: int = 10
-    floor_replays: int = 40
+    floor_replays: int = 160
     spread_seeds: tuple[int, ...] = tuple(range(8))
     """Campaign seeds of the seed spread (section 2): the default campaign on each."""
     spread_runs: int = 3

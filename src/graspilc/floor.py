@@ -12,10 +12,11 @@ non-repeating part); one whose gain decreases averages it out toward the floor.
 
 K must be large enough to see the rare grasps that carry much of F: on the MuJoCo ball a
 contact read a sample late (the first force 0.45-0.52 N above the reference instead of
-0-0.23 N) happens in about 2.5 % of grasps and makes that grasp's error norm 1.33 N
-against 0.48-0.67 N. Ten replays miss every such grasp three times in four and put the
-floor 12 % low (0.478 N against 0.537 N from 40 and 0.542 N from 80 replays); the
-default is therefore 40.
+0-0.23 N) happens in about 2.5 % of grasps and makes that grasp's error norm 1.2-1.33 N
+against 0.48-0.71 N. Ten replays miss every such grasp three times in four, forty one time
+in three: the ball's floor on seed 0 is 0.498 N from 40 replays and 0.540 N from 160 (4 late
+contacts), on seed 4 0.478 N from 10, 0.537 N from 40 and 0.542 N from 160. The default, 40,
+is four minutes of a real hand; on a simulated one replay 160.
 """
 
 from __future__ import annotations
