@@ -150,6 +150,8 @@ def test_the_command_line_reports_the_models_path_and_can_keep_the_model(tmp_pat
     on = runner.invoke(app, [*common, "--store", str(tmp_path / "a.sqlite")])
     assert on.exit_code == 0, on.output
     assert "the learning grasps' model has" in " ".join(on.output.split())
+    # the closing line names the store, not the model's path (a shadowed name printed it)
+    assert "".join(f"stored in {tmp_path / 'a.sqlite'};".split()) in "".join(on.output.split())
     off = runner.invoke(app, [*common, "--no-reidentify", "--store", str(tmp_path / "b.sqlite")])
     assert off.exit_code == 0, off.output
     assert "learning grasps' model" not in " ".join(off.output.split())

@@ -344,9 +344,11 @@ def run(
                     f"(mean of iterations {lo}-{hi})",
                     highlight=False,
                 )
-            path = entry.get("model_path")
-            if path and path["ratios"]:
-                console.print(f"{name}, {finger}: {describe_model_path(path)}", highlight=False)
+            model_path = entry.get("model_path")
+            if model_path and model_path["ratios"]:
+                console.print(
+                    f"{name}, {finger}: {describe_model_path(model_path)}", highlight=False
+                )
             if entry.get("learning") is not None:
                 console.print(f"{name}, {finger}:", end=" ", highlight=False)
                 print_learning(entry["learning"])
