@@ -84,7 +84,7 @@ class Plan:
     floor_replays: int = 160
     spread_seeds: tuple[int, ...] = tuple(range(8))
     """Campaign seeds of the seed spread (section 2): the default campaign on each."""
-    spread_runs: int = 3
+    spread_runs: int = 10
 
 
 FULL = Plan(
