@@ -140,7 +140,7 @@ def test_a_track_round_trips_and_a_damaged_one_is_named(identified):
     with pytest.raises(DataError, match="model track"):
         reidentify.ModelTrack.from_dict({"identified": [1.0]})
     damaged = track.to_dict() | {"weighted": [1.0]}
-    with pytest.raises(DataError, match="4-parameter model track"):
+    with pytest.raises(DataError, match="weighted of a 4-parameter track"):
         reidentify.ModelTrack.from_dict(damaged)
 
 
@@ -205,3 +205,80 @@ def test_grasps_that_do_not_follow_the_servo_are_refuted_by_the_staircase(identi
     assert ratio == pytest.approx(0.05, rel=0.2) and blind  # the grasps alone would redesign
     refuted, _ = redesigns((identified.u, identified.y))
     assert refuted == []
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "named"),
+    [
+        ("designed", [1.0, 2.0, 3.0], "designed"),
+        ("identified", [0.5, 0.1], "identified"),
+        ("information", [[float("nan")] * 4] * 4, "not finite"),
+        ("nk", 0, "nk"),
+        ("dt", -1.0, "dt"),
+        ("path", [[1, 1.0, "false"]], "path"),
+    ],
+)
+def test_a_stored_track_with_a_damaged_field_is_refused_by_name(identified, field, value, named):
+    track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.1)
+    fit = reidentify.grasp_fit(track, identified.u, identified.y, 0.95)
+    track.observe(fit, identified.u, identified.y, 1)
+    stored = json.loads(json.dumps(track.to_dict())) | {field: value}
+    with pytest.raises(DataError, match=named):
+        reidentify.ModelTrack.from_dict(stored)
+
+
+def test_a_resume_refuses_the_track_of_another_model(identified):
+    wrong = scaled(identified, 0.6)
+    record, guard = learned(wrong, reid=True)[3]
+    state = RunState(3, 3, record.feedforward, record.error, json.loads(json.dumps(guard)), None)
+    config = make_config(FIELDS | {"reidentify": True})
+    stored = ({"thumb": identified}, {"thumb": False}, {"thumb": ""})  # not the run's model
+    planned = scheduler.plan_task(config, "spool", stored, campaign.make_hand)
+    done = scheduler.run_task(config, planned.plan, 0, [state], campaign.make_hand)
+    assert isinstance(done.error, DataError) and "stored model track" in str(done.error)
+
+
+def test_a_grasp_whose_force_is_constant_is_passed_over_not_lost(identified):
+    """fit % of a constant force is undefined (a DataError): the grasp is neither fitted
+    nor scores the fused model, and the run goes on."""
+    track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.0)
+    for j in range(2):
+        fit = reidentify.grasp_fit(track, identified.u, identified.y, 0.95)
+        track.observe(fit, identified.u, identified.y, j)
+    assert track.ratio(track.fused) != 1.0  # so the fresh grasp is asked to confirm it
+    flat = np.full(identified.y.size, 3.0)
+    assert isinstance(reidentify.grasp_fit(track, identified.u, flat, 0.95), str)
+    assert track.observe(None, identified.u, flat, 2) is None
+    assert track.grasps == 2
+
+
+def test_a_fused_model_with_a_zero_beyond_the_bound_is_not_designed_for(identified):
+    """Two grasps whose fits have their zeros inside the bound can fuse to one outside it
+    (a weighted mean of parameters); the bound the identification keeps holds for it."""
+    track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.0)
+    theta = identified.theta.copy()
+    theta[3] = -0.97 * theta[2]  # b2 / b1: a zero at 0.97, beyond 0.95
+    track.information, track.weighted, track.grasps = np.eye(4), theta.copy(), 1
+    assert track.fused is not None and abs(track.fused[3] / track.fused[2]) > 0.95
+    model = sysid.ArxModel(2, 2, 1, identified.dt, theta)
+    u = identified.u
+    y = model.simulate(u, np.zeros(u.size))  # a grasp the fused model explains exactly
+    assert track.observe(None, u, y, 1, max_zero=None) is not None
+    track.path.clear()
+    assert track.observe(None, u, y, 1, max_zero=0.95) is None
+
+
+def test_the_summary_names_the_run_whose_stored_track_is_damaged(tmp_path):
+    runner = CliRunner()
+    db = str(tmp_path / "s.sqlite")
+    args = ["run", "--backend", "lti", "--object", "spool", "--runs", "1", "--iterations", "1"]
+    assert runner.invoke(app, [*args, "--store", db]).exit_code == 0
+    import sqlite3
+
+    with sqlite3.connect(db) as con:
+        (guard,) = con.execute("SELECT guard FROM runs WHERE run = 0").fetchone()
+        state = json.loads(guard)
+        state["model"]["path"] = "damaged"
+        con.execute("UPDATE runs SET guard = ? WHERE run = 0", (json.dumps(state),))
+    with Store(db) as store, pytest.raises(DataError, match="campaign 1, spool, thumb, run 0"):
+        campaign.summary(store, 1)

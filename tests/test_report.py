@@ -12,7 +12,7 @@ import pytest
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
-from graspilc import convergence, ilc, reidentify, youla
+from graspilc import campaign, convergence, ilc, reidentify, youla
 from graspilc.cli import app
 from graspilc.config import CampaignConfig
 from graspilc.errors import DataError, StoreError
@@ -89,7 +89,9 @@ def write_campaign(
                 servo = apply(d.C, r + uf - clean)
                 fit = reidentify.grasp_fit(track, servo, force, 0.95)
                 if not bad:
-                    track.observe(None if isinstance(fit, str) else fit, servo, force, j)
+                    theta = track.observe(None if isinstance(fit, str) else fit, servo, force, j)
+                    if theta is not None:  # as a run does once the redesigned law is made
+                        track.adopt(theta, j)
                 store.save_iteration(
                     cid,
                     Iteration(
@@ -243,7 +245,30 @@ def test_the_model_path_figure_finds_each_runs_plant_gain(full: tuple[Store, int
     band = data["ratio_band"]
     assert band["x"][1] == 1
     assert_allclose([band["low"][1], band["high"][1]], [0.85, 1.15], rtol=0.03)
-    assert "redesigned" not in data  # no run was redesigned: the tracks were only stored
+    # without D the grasps near the reference explain too little (fits 18-39 %) to confirm
+    # a moved model: no run redesigned
+    assert "redesigned" not in data
+
+
+def test_the_model_path_figure_marks_the_redesigns(tmp_path: Path) -> None:
+    """With D 2 Hz the grasps of the runs on 0.85 and 1.15 x the plant confirm their
+    fused models (a redesign after iteration 1 or 2); the run on the true plant never."""
+    config = CampaignConfig(
+        backend="lti",
+        objects=["spool"],
+        runs=3,
+        iterations=4,
+        samples=N,
+        gain=1.0,
+        cutoff_hz=2.0,
+    )
+    store = Store(tmp_path / "store.sqlite")
+    cid = write_campaign(store, config, stored={"spool": 5})
+    index = write_report(store, cid, tmp_path / "report")
+    data = json.loads((index.parent / "model_path_spool_thumb.json").read_text(encoding="utf-8"))
+    assert data["redesign_runs"] == {"iteration": [1, 2], "runs": [1, 1]}
+    path = campaign.summary(store, cid)["objects"]["spool"]["fingers"]["thumb"]["model_path"]
+    assert sorted(run for run, _ in path["redesigned"]) == [0, 2]  # 0.85 and 1.15, not 1.0
 
 
 def test_error_norm_table_equals_the_store_statistics(full: tuple[Store, int, Path]) -> None:

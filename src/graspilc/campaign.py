@@ -32,7 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from graspilc import youla
 from graspilc.config import CampaignConfig
-from graspilc.errors import ConfigError, GraspilcError
+from graspilc.errors import ConfigError, DataError, GraspilcError
 from graspilc.hands.base import SAMPLE_PERIOD_S, Hand
 from graspilc.learning_run import learn, run_states
 from graspilc.lti import make_tf, relative_degree
@@ -47,6 +47,7 @@ from graspilc.planning import (
     stored_inputs,
 )
 from graspilc.progress import HandFactory, Job, Progress, StoreSink, Tally, record_end
+from graspilc.reidentify import ModelTrack
 from graspilc.scheduler import Scheduler
 from graspilc.store import Store
 from graspilc.store.records import DesignRecord, Iteration, ModelRecord, RunInfo
@@ -505,14 +506,18 @@ def model_path(
         if r.object != obj or r.finger != finger:
             continue
         state = store.run_state(cid, obj, finger, r.run)
-        track = None if state is None else state.guard.get("model")
-        if not track:
+        stored = None if state is None else state.guard.get("model")
+        if not stored:
             continue
+        try:
+            track = ModelTrack.from_dict(stored)
+        except DataError as exc:
+            raise DataError(f"campaign {cid}, {obj}, {finger}, run {r.run}: {exc}") from exc
         tracked += 1
-        for j, ratio, redesign in track["path"]:
-            by_iteration.setdefault(int(j), []).append(float(ratio))
+        for j, ratio, redesign in track.path:
+            by_iteration.setdefault(j, []).append(ratio)
             if redesign:
-                redesigned.append([r.run, int(j)])
+                redesigned.append([r.run, j])
     if not tracked:
         return None
     ratios = [[j, min(v), float(np.median(v)), max(v)] for j, v in sorted(by_iteration.items())]

@@ -89,6 +89,7 @@ def learn(
             template = tracks[i]
             if template is not None and stored_track is not None:
                 restored = tracks[i] = reidentify.ModelTrack.from_dict(stored_track)
+                restored.check_same_model(template)
                 restored.staircase = template.staircase
                 plans[i] = _relearned(config, hand, plans[i], plan.reference[i], restored)
             if s.feedforward is not None and s.error is not None:
@@ -189,7 +190,7 @@ def _observe(
     max_zero = MAX_ZERO if config.law == "paper" else None
     u, y = log.servo_deg[i], log.force_n[i]
     fit = reidentify.grasp_fit(track, u, y, max_zero)
-    theta = track.observe(None if isinstance(fit, str) else fit, u, y, j)
+    theta = track.observe(None if isinstance(fit, str) else fit, u, y, j, max_zero)
     if theta is None:
         return plan
     try:

@@ -28,6 +28,7 @@ shown that C holds the real finger; a new C would change the loop under it.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,12 +69,12 @@ def grasp_fit(
             m = sysid.first_order(shape, u, y, start=[1.0, known[0]])
         else:
             m = sysid.fit_oe(u, y, 2, shape.nb, track.nk, track.dt, max_zero, np.r_[1.0, known[:2]])
-    except (IdentificationError, DataError) as exc:
+        problems = sysid.model_problems(m, u.size * track.dt)
+        fit = m.fit_percent(u, y, "simulation")
+    except (IdentificationError, DataError) as exc:  # e.g. a constant force
         return str(exc)
-    problems = sysid.model_problems(m, u.size * track.dt)
     if problems:
         return "; ".join(problems)
-    fit = m.fit_percent(u, y, "simulation")
     if not fit >= MIN_FIT_PERCENT:
         return f"fit {fit:.0f} % < {MIN_FIT_PERCENT:.0f} %"
     return m
@@ -148,31 +149,31 @@ class ModelTrack:
         return mine / theirs
 
     def observe(
-        self, fit: sysid.ArxModel | None, u: Array, y: Array, iteration: int
+        self,
+        fit: sysid.ArxModel | None,
+        u: Array,
+        y: Array,
+        iteration: int,
+        max_zero: float | None = None,
     ) -> Array | None:
         """One good grasp: the fused model to redesign for, or None; then the grasp's fit
         (None: it had a problem) is fused.
 
         The model returned is the fused model of the grasps before this one, when it has
-        left the stated uncertainty of the model the law was designed for, this grasp,
-        which it was not fitted on, confirms it (:data:`MIN_FIT_PERCENT`, and better than
-        the law's model), and the identification log does not refute it (explained to
+        left the stated uncertainty of the model the law was designed for, passes the
+        checks a fit does (:func:`graspilc.sysid.model_problems`, zeros within
+        ``max_zero``: a weighted mean of good fits need not be one), this grasp, which it
+        was not fitted on, confirms it (:data:`MIN_FIT_PERCENT`, and better than the law's
+        model), and the identification log does not refute it (explained to
         :data:`MIN_FIT_PERCENT` at least); call :meth:`adopt` once its law is made.
         """
         before = self.fused
         confirmed = None
         if before is not None and abs(self.ratio(before, self.designed) - 1.0) > self.gain_error:
-            law = self.identified if self.designed is None else self.designed
-            fresh, old = (sysid.validation_fit_percent(self._arx(th), u, y) for th in (before, law))
-            # ... nor refuted by the identification's large steps (a servo stuck in its
-            # dead band shows the grasps a tiny gain the staircase does not have)
-            steps = (
-                MIN_FIT_PERCENT
-                if self.staircase is None
-                else sysid.validation_fit_percent(self._arx(before), *self.staircase)
-            )
-            if fresh >= MIN_FIT_PERCENT and fresh > old and steps >= MIN_FIT_PERCENT:
-                confirmed = before
+            try:
+                confirmed = before if self._confirmed(before, u, y, max_zero) else None
+            except DataError:  # a grasp whose force is constant scores no model
+                confirmed = None
         if fit is not None:
             k = self.kept
             info = np.linalg.inv(fit.covariance[np.ix_(k, k)])
@@ -188,14 +189,33 @@ class ModelTrack:
             self.path.append([iteration, self.ratio(after), False])
         return confirmed
 
+    def _confirmed(self, theta: Array, u: Array, y: Array, max_zero: float | None) -> bool:
+        """Whether a fused model may be designed for: see :meth:`observe`."""
+        model = self._arx(theta)
+        zeros = np.abs(np.roots(model.num)) if model.num.size > 1 else np.zeros(0)
+        if sysid.model_problems(model, u.size * self.dt) or (
+            max_zero is not None and np.any(zeros > max_zero)
+        ):
+            return False
+        law = self.identified if self.designed is None else self.designed
+        fresh, old = (sysid.validation_fit_percent(self._arx(th), u, y) for th in (theta, law))
+        # ... nor refuted by the identification's large steps (a servo stuck in its dead
+        # band shows the grasps a tiny gain the staircase does not have)
+        steps = (
+            MIN_FIT_PERCENT
+            if self.staircase is None
+            else sysid.validation_fit_percent(model, *self.staircase)
+        )
+        return fresh >= MIN_FIT_PERCENT and fresh > old and steps >= MIN_FIT_PERCENT
+
     def _arx(self, theta: Array) -> sysid.ArxModel:
         return sysid.ArxModel(2, theta.size - 2, self.nk, self.dt, theta)
 
     def adopt(self, theta: Array, iteration: int) -> None:
-        """The law was redesigned for ``theta`` after grasp ``iteration``."""
+        """The law was redesigned for ``theta`` after grasp ``iteration`` (whose
+        :meth:`observe` returned it, and recorded the path's entry for it)."""
         self.designed, self.since = theta, iteration + 1
-        if self.path and self.path[-1][0] == iteration:
-            self.path[-1][2] = True
+        self.path[-1][2] = True
 
     def model(self, theta: Array) -> control.TransferFunction:
         """The plant of ``theta`` (the identified model's structure)."""
@@ -236,14 +256,67 @@ class ModelTrack:
                 None if state["since"] is None else int(state["since"]),
                 [[int(j), float(r), bool(d)] for j, r, d in state["path"]],
             )
+            flags = [d for _, _, d in state["path"]]
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(
                 f"expected a model track as written by to_dict, found {state!r} ({exc})"
             ) from exc
         n = track.kept.size
-        if track.grasps and (track.information.shape != (n, n) or track.weighted.shape != (n,)):
-            raise DataError(f"expected a {n}-parameter model track, found {state!r}")
+        numbers = [
+            track.identified,
+            track.information,
+            track.weighted,
+            *([track.designed] if track.designed is not None else []),
+        ]
+        damaged = [
+            what
+            for what, bad in (
+                ("identified", track.identified.ndim != 1 or track.identified.size < 3),
+                (
+                    f"information and weighted of a {n}-parameter track",
+                    track.grasps > 0
+                    and (track.information.shape != (n, n) or track.weighted.shape != (n,)),
+                ),
+                (
+                    "designed",
+                    track.designed is not None and track.designed.shape != track.identified.shape,
+                ),
+                ("a number that is not finite", not all(np.all(np.isfinite(a)) for a in numbers)),
+                ("nk", track.nk < 1),
+                ("dt", not (math.isfinite(track.dt) and track.dt > 0)),
+                (
+                    "bandwidth_rad_s",
+                    not (math.isfinite(track.bandwidth_rad_s) and track.bandwidth_rad_s > 0),
+                ),
+                ("gain_error", not (math.isfinite(track.gain_error) and track.gain_error >= 0)),
+                ("grasps", track.grasps < 0),
+                ("since", track.since is not None and track.since < 0),
+                ("path", not all(isinstance(d, bool) for d in flags)),
+            )
+            if bad
+        ]
+        if damaged:
+            raise DataError(
+                f"expected a model track as written by to_dict, found {state!r} (damaged: "
+                f"{', '.join(damaged)}); the run state was altered: start a new campaign"
+            )
         return track
+
+    def check_same_model(self, plan: ModelTrack) -> None:
+        """A stored track must be of the model the run was planned from (a resume)."""
+        if not (
+            np.array_equal(self.identified, plan.identified)
+            and self.nk == plan.nk
+            and self.dt == plan.dt
+            and self.bandwidth_rad_s == plan.bandwidth_rad_s
+        ):
+            raise DataError(
+                "expected the stored model track of the identified model "
+                f"{plan.identified.tolist()} (delay {plan.nk}, dt {plan.dt} s), found one of "
+                f"{self.identified.tolist()} "
+                f"(delay {self.nk}, dt {self.dt} s); the run state was altered: start a new "
+                "campaign"
+            )
 
 
 def loop_design(d: youla.Design, P: control.TransferFunction) -> youla.Design:
