@@ -210,15 +210,19 @@ def physics(config: CampaignConfig) -> dict[str, Any]:
     command[0] = contact[0] + 3.0
     for _ in range(20):
         hand.step(command)
-    n = 300
-    t0 = time.perf_counter()
-    for _ in range(n):
-        mujoco.mj_step(hand.model, hand.data, nstep=hand.substeps)
-    raw_period_s = (time.perf_counter() - t0) / n
-    t0 = time.perf_counter()
-    for _ in range(n):
-        hand.step(command)
-    hand_period_s = (time.perf_counter() - t0) / n
+    # interleaved in short blocks: two long loops one after the other read 1.02-1.37x on
+    # an idle machine (it drifts between them), blocks of 50 1.18-1.28x
+    raw_s = hand_s = 0.0
+    blocks, block = 40, 50
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for _ in range(block):
+            mujoco.mj_step(hand.model, hand.data, nstep=hand.substeps)
+        t1 = time.perf_counter()
+        for _ in range(block):
+            hand.step(command)
+        raw_s, hand_s = raw_s + t1 - t0, hand_s + time.perf_counter() - t1
+    raw_period_s, hand_period_s = raw_s / (blocks * block), hand_s / (blocks * block)
     return {
         "campaign_wall_s": wall,
         "mj_step_s": physics_s,
