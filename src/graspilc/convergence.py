@@ -420,12 +420,12 @@ def predict(
     out = []
     for i, loop in enumerate(loops):
         loop_key = ("loop", _coefficients(loop), n)
-        Tl, gram_t = _kept(loop_key, _lifted_gram, loop, n)
+        Tl, gram_t = _LIFTED.get(loop_key, _lifted_gram, loop, n)
         W = eye - Tl
         V = None
         if q_std > 0:
             qm = q_maps[i]
-            V = _kept(("input", _coefficients(qm), n), lti.lifted, qm, n)
+            V = _LIFTED.get(("input", _coefficients(qm), n), lti.lifted, qm, n)
         e0 = r - Tl @ r if initial_error is None else np.asarray(initial_error, dtype=float)
         mean = np.zeros(n)
         X = np.zeros((n, n))
@@ -440,7 +440,7 @@ def predict(
         gram_u = zeros
         if command_maps is not None:
             cs = command_maps[i]
-            DU, gram_u = _kept(("command", _coefficients(cs), n), _lifted_gram, cs, n, Dl)
+            DU, gram_u = _LIFTED.get(("command", _coefficients(cs), n), _lifted_gram, cs, n, Dl)
         trial = noise_std_n**2 * float(np.sum(DU * DU)) if DU is not None else 0.0
 
         # where the updates so far are kept, so is the state they lead to (_STATES)
@@ -547,8 +547,8 @@ def _lifted_updates(law: Law, iterations: int, n: int) -> list[_Update]:
     def lift(feedforward: Array, error: Array) -> Array:
         return LearningLaw(law.L, law.D, 1.0, law.zero_phase).update(feedforward, error).T
 
-    A = _kept((*key, "A"), lift, eye, zeros)
-    G0 = _kept((*key, "G"), lift, zeros, eye)
+    A = _LIFTED.get((*key, "A"), lift, eye, zeros)
+    G0 = _LIFTED.get((*key, "G"), lift, zeros, eye)
     return [_Update(A, G0, law.gain_at(j), key) for j in range(iterations)]
 
 
@@ -562,7 +562,7 @@ def _kept_step(
         B0 = update.G0 @ W
         return update.G0 @ Tl, B0 @ B0.T
 
-    GT, BB = unit() if update.key is None else _kept((update.key, loop_key), unit)
+    GT, BB = unit() if update.key is None else _LIFTED.get((update.key, loop_key), unit)
     g = update.gain
     return update.A - g * GT, g * g * BB
 
@@ -625,7 +625,6 @@ _STATES = _Kept(4 * 2**20)
 """The feedforward's mean and covariance after each update, keyed by the loop, the start,
 the noise and the updates so far: the gain schedules of one D share their first updates
 (a design predicts them one after the other)."""
-_kept = _LIFTED.get
 
 
 def _rms_of(mean_of_ax: Array, X: Array, gram: Array, n: int) -> float:

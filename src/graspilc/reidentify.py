@@ -38,7 +38,7 @@ import numpy.typing as npt
 
 from graspilc import sysid, youla
 from graspilc.errors import DataError, IdentificationError
-from graspilc.lti import freq_response, make_tf
+from graspilc.lti import freq_response, make_tf, roots
 
 __all__ = ["MIN_FIT_PERCENT", "grasp_fit", "ModelTrack", "loop_design"]
 
@@ -192,7 +192,7 @@ class ModelTrack:
     def _confirmed(self, theta: Array, u: Array, y: Array, max_zero: float | None) -> bool:
         """Whether a fused model may be designed for: see :meth:`observe`."""
         model = self._arx(theta)
-        zeros = np.abs(np.roots(model.num)) if model.num.size > 1 else np.zeros(0)
+        zeros = np.abs(roots(model.num))
         if sysid.model_problems(model, u.size * self.dt) or (
             max_zero is not None and np.any(zeros > max_zero)
         ):
