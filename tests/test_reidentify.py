@@ -282,3 +282,27 @@ def test_the_summary_names_the_run_whose_stored_track_is_damaged(tmp_path):
         con.execute("UPDATE runs SET guard = ? WHERE run = 0", (json.dumps(state),))
     with Store(db) as store, pytest.raises(DataError, match="campaign 1, spool, thumb, run 0"):
         campaign.summary(store, 1)
+
+
+def test_a_fused_model_the_staircase_explains_worse_than_the_laws_is_not_designed_for(identified):
+    """Grasps that show 0.85 x the gain (a servo sticking in a wide dead band) confirm that
+    model; a staircase made by the identified plant explains it worse than the identified
+    model and refutes it, while a staircase made by the 0.85 x plant lets it through."""
+    low = identified.theta.copy()
+    low[2:] *= 0.85
+    u = identified.u
+    lowered = sysid.ArxModel(2, 2, 1, identified.dt, low)
+    rng = np.random.default_rng(5)
+
+    def track_with(staircase_theta):
+        track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.1)
+        model = sysid.ArxModel(2, 2, 1, identified.dt, staircase_theta)
+        track.staircase = (u, model.simulate(u, np.zeros(u.size)) + rng.normal(0, 0.05, u.size))
+        track.information, track.weighted, track.grasps = np.eye(4), low.copy(), 1
+        return track
+
+    y = lowered.simulate(u, np.zeros(u.size)) + rng.normal(0, 0.05, u.size)  # a fresh grasp
+    assert track_with(identified.theta).observe(None, u, y, 1) is None
+    found = track_with(low).observe(None, u, y, 1)
+    assert found is not None
+    np.testing.assert_array_equal(found, low)

@@ -14,12 +14,12 @@ The design's stated uncertainty is a relative error of ``|P|`` at the bandwidth 
 (:func:`graspilc.tuning.fit_uncertainty`). Once the fused model lies outside it, and a
 grasp it was not fitted on (the next one) confirms it, explaining that grasp better than
 the law's own model does and by at least :data:`MIN_FIT_PERCENT`, and the identification
-staircase does not refute it (explained at least as well), the learning filter is
-redesigned for the loop the grasps show, ``T = P C / (1 + P C)`` with the run's own C
-(:func:`loop_design`), and the law takes effect with the next update; D and the gain
-schedule stay as designed. The two checks keep a finger that does not follow a linear
-model (a servo sticking in its dead band, whose grasps show a gain of a twentieth) from
-redesigning for it. A fused model no law can be made for (a zero the law cannot invert)
+staircase does not refute it (explained at least as well as by the law's model), the
+learning filter is redesigned for the loop the grasps show, ``T = P C / (1 + P C)`` with
+the run's own C (:func:`loop_design`), and the law takes effect with the next update; D
+and the gain schedule stay as designed. The two checks keep a finger that does not follow
+a linear model (a servo sticking in its dead band, whose grasps show a smaller gain than
+its large steps do) from redesigning for it. A fused model no law can be made for (a zero the law cannot invert)
 is kept, the law too.
 C stays: the feedforward learned so far is learned through this loop, and a grasp has
 shown that C holds the real finger; a new C would change the loop under it.
@@ -164,8 +164,9 @@ class ModelTrack:
         checks a fit does (:func:`graspilc.sysid.model_problems`, zeros within
         ``max_zero``: a weighted mean of good fits need not be one), this grasp, which it
         was not fitted on, confirms it (:data:`MIN_FIT_PERCENT`, and better than the law's
-        model), and the identification log does not refute it (explained to
-        :data:`MIN_FIT_PERCENT` at least); call :meth:`adopt` once its law is made.
+        model), and the identification log does not refute it (explained at least as well
+        as by the law's model, and to :data:`MIN_FIT_PERCENT`); call :meth:`adopt` once
+        its law is made.
         """
         before = self.fused
         confirmed = None
@@ -199,14 +200,20 @@ class ModelTrack:
             return False
         law = self.identified if self.designed is None else self.designed
         fresh, old = (sysid.validation_fit_percent(self._arx(th), u, y) for th in (theta, law))
-        # ... nor refuted by the identification's large steps (a servo stuck in its dead
-        # band shows the grasps a tiny gain the staircase does not have)
+        # ... nor refuted by the identification's large steps: it must explain them as
+        # well as the law's model does (a servo sticking in its dead band shows the grasps
+        # a smaller gain than the staircase has: 0.4-0.9x on a servo with twice the dead
+        # band, where designing for it made the spool's error up to 32 % worse)
         steps = (
-            MIN_FIT_PERCENT
+            (MIN_FIT_PERCENT, MIN_FIT_PERCENT)
             if self.staircase is None
-            else sysid.validation_fit_percent(model, *self.staircase)
+            else tuple(
+                sysid.validation_fit_percent(self._arx(th), *self.staircase) for th in (theta, law)
+            )
         )
-        return fresh >= MIN_FIT_PERCENT and fresh > old and steps >= MIN_FIT_PERCENT
+        return (
+            fresh >= MIN_FIT_PERCENT and fresh > old and steps[0] >= max(MIN_FIT_PERCENT, steps[1])
+        )
 
     def _arx(self, theta: Array) -> sysid.ArxModel:
         return sysid.ArxModel(2, theta.size - 2, self.nk, self.dt, theta)
