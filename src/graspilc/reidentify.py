@@ -19,8 +19,8 @@ learning filter is redesigned for the loop the grasps show, ``T = P C / (1 + P C
 the run's own C (:func:`loop_design`), and the law takes effect with the next update; D
 and the gain schedule stay as designed. The two checks keep a finger that does not follow
 a linear model (a servo sticking in its dead band, whose grasps show a smaller gain than
-its large steps do) from redesigning for it. A fused model no law can be made for (a zero the law cannot invert)
-is kept, the law too.
+its large steps do) from redesigning for it. A fused model no law can be made for (a zero
+the law cannot invert) is kept, the law too.
 C stays: the feedforward learned so far is learned through this loop, and a grasp has
 shown that C holds the real finger; a new C would change the loop under it.
 """
