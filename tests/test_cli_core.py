@@ -105,3 +105,15 @@ def test_identify_in_simulation_compares_with_the_paper():
     assert out["fit_percent"]["simulation"] > 80
     assert set(out["fit_percent"]) == {"simulation", "one_step"}  # the keys of a CSV log
     assert out["fit_data"].startswith("a fresh grasp")
+
+
+def test_identify_in_simulation_with_the_analog_servo():
+    # The analog servo's pulse-stretched drive holds the thumb far more softly than the
+    # ideal servo's stiff loop (bench_servo: 0.24-0.27 of the paper's DC gain against
+    # 0.62-0.64), and the command line says which servo it simulated.
+    analog = run_json("identify", "--backend", "mujoco", "--servo", "analog")
+    assert analog["servo"] == "analog"
+    assert 0.15 < analog["dc_gain_n_per_deg"] / analog["paper"]["dc_gain_n_per_deg"] < 0.4
+    result = runner.invoke(app, ["identify", "log.csv", "--servo", "analog"])
+    assert result.exit_code == 2
+    assert "--servo: options of --backend mujoco" in result.stderr

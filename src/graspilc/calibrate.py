@@ -68,6 +68,7 @@ def identification_grasp(
     n_samples: int = 90,
     threshold_n: float = 0.2,
     noise_std_n: float = FSR_NOISE_STD_N,
+    servo: str = "ideal",
 ) -> tuple[Array, Array]:
     """The paper's identification grasp (:func:`graspilc.loop.identification_grasp`) in
     simulation, for one finger on one object.
@@ -81,13 +82,17 @@ def identification_grasp(
     """
     if finger not in FINGERS:
         raise ConfigError(f"expected a finger among {FINGERS}, found {finger!r}")
-    hand = MujocoHand(object_name, seed=seed, noise_std_n=noise_std_n)
+    hand = MujocoHand(object_name, seed=seed, noise_std_n=noise_std_n, servo=servo)
     u, y, _ = loop_identification_grasp(hand, [FINGERS.index(finger)], seed, n_samples, threshold_n)
     return u[0], y[0]
 
 
 def calibrate(
-    object_name: str = "spool", finger: str = "thumb", seed: int = 0, n_samples: int = 90
+    object_name: str = "spool",
+    finger: str = "thumb",
+    seed: int = 0,
+    n_samples: int = 90,
+    servo: str = "ideal",
 ) -> Calibration:
     """Identify the simulated plant as the paper did and compare it with the paper's.
 
@@ -103,10 +108,12 @@ def calibrate(
         Seed of the first grasp (noise and input).
     n_samples : int
         Samples of the command after contact.
+    servo : {"ideal", "analog"}
+        The MuJoCo hand's servo model (:data:`~graspilc.hands.mujoco.SERVO_MODELS`).
     """
-    u, y = identification_grasp(object_name, finger, seed, n_samples)
+    u, y = identification_grasp(object_name, finger, seed, n_samples, servo=servo)
     model = fit_oe_delay(u, y, 2, 2, dt=SAMPLE_PERIOD_S)[0]
-    u2, y2 = identification_grasp(object_name, finger, seed + 1, n_samples)
+    u2, y2 = identification_grasp(object_name, finger, seed + 1, n_samples, servo=servo)
     gain, tau = dc_gain_and_time_constant(model.num, model.den, SAMPLE_PERIOD_S)
     p_gain, p_tau = dc_gain_and_time_constant(
         [float(v) for v in PAPER_PLANT_NUM], [float(v) for v in PAPER_PLANT_DEN], SAMPLE_PERIOD_S

@@ -30,6 +30,7 @@ def identify(
     object_name: str = typer.Option("spool", "--object", help="Object, with --backend."),
     finger: str = typer.Option("thumb", help="Finger, with --backend."),
     seed: int = typer.Option(0, help="Seed of the simulated grasp, with --backend."),
+    servo: str = typer.Option("ideal", help="Servo model, with --backend: ideal or analog."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts."),
 ) -> None:
     """Identify an ARX model of servo position to force from a grasp log or a simulation."""
@@ -42,11 +43,12 @@ def identify(
         if log_only:
             fail(
                 f"{', '.join(log_only)}: options for a CSV log, found with --backend mujoco "
-                "(which identifies ARX(2, 2, 1) by RLS, the campaign's model); leave them out"
+                "(which identifies ARX(2, 2, nk) by output error, as a campaign does); leave "
+                "them out"
             )
-        _identify_in_simulation(object_name, finger, seed, as_json)
+        _identify_in_simulation(object_name, finger, seed, servo, as_json)
         return
-    simulation_only = given(ctx, "object_name", "finger", "seed")
+    simulation_only = given(ctx, "object_name", "finger", "seed", "servo")
     if simulation_only:
         fail(
             f"{', '.join(simulation_only)}: options of --backend mujoco, found with a CSV log; "
@@ -108,11 +110,13 @@ def identify(
     console.print(f"fit: simulation {fp['simulation']:.1f} %, one-step {fp['one_step']:.1f} %")
 
 
-def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: bool) -> None:
+def _identify_in_simulation(
+    object_name: str, finger: str, seed: int, servo: str, as_json: bool
+) -> None:
     """The paper's identification grasp on the MuJoCo hand, compared with the paper."""
     from graspilc.calibrate import calibrate
 
-    cal = run_or_fail(lambda: calibrate(object_name, finger, seed))
+    cal = run_or_fail(lambda: calibrate(object_name, finger, seed, servo=servo))
     out: dict[str, Any] = {
         "dt": cal.model.dt,
         "num": cal.model.num.tolist(),
@@ -123,6 +127,7 @@ def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: b
         "fit_percent": {"simulation": cal.fit_percent, "one_step": None},
         "fit_data": "a fresh grasp (seed + 1), not the identification grasp",
         "problems": cal.problems,
+        "servo": servo,
         "paper": {
             "dc_gain_n_per_deg": cal.paper_dc_gain_n_per_deg,
             "time_constant_s": cal.paper_time_constant_s,
@@ -138,7 +143,7 @@ def _identify_in_simulation(object_name: str, finger: str, seed: int, as_json: b
     ratio_t = cal.time_constant_s / cal.paper_time_constant_s
     console.print(
         f"P(z) = {tf_text(cal.model.num, cal.model.den)}, dt = {cal.model.dt} s "
-        f"({finger} on the {object_name}, MuJoCo)",
+        f"({finger} on the {object_name}, MuJoCo, {servo} servo)",
         highlight=False,
     )
     console.print(

@@ -64,11 +64,13 @@ DEFAULT_SUBSTEPS = 28
 """Physics steps per control period: 0.0568 s / 28 = 2.03 ms (see ``assets/README.md``)."""
 
 SERVO_MODELS = ("analog", "ideal")
-"""Servo models: ``analog`` (default), the hobby servo of :mod:`graspilc.hands.servo`
-(the pulse compared with the potentiometer each frame, a dead band on that error, a
-pulse-stretched motor drive, backlash and pot noise); ``ideal``, the model of earlier
-versions kept for comparison (a dead band on the command, a 60 ms set-point lag, a stiff
-position loop, no backlash, no noise)."""
+"""Servo models: ``analog``, the hobby servo of :mod:`graspilc.hands.servo` (the pulse
+compared with the potentiometer each frame, a dead band on that error, a pulse-stretched
+motor drive, backlash and pot noise); ``ideal`` (the default), a dead band on the command,
+a 60 ms set-point lag and a stiff position loop, no backlash, no noise. The ideal servo
+stays the default while the analog one cannot be calibrated to the paper's plant: on the
+thumb and spool it identifies at 0.24-0.27 of the paper's DC gain (README, "What we
+found")."""
 
 PULSE_US_PER_DEG: float = float(BOARD.us_per_deg[0])
 """Pulse width per degree of the board's servo calibration (``firmware/pins.h``, us)."""
@@ -138,7 +140,7 @@ class MujocoHand(Hand):
         always takes effect at the same point of the period; False for free-running
         20 ms frames, whose phase against the sample clock differs from grasp to grasp.
     servo : {"analog", "ideal"}
-        The servo model (:data:`SERVO_MODELS`); ``analog`` by default.
+        The servo model (:data:`SERVO_MODELS`); ``ideal`` by default.
     servos : sequence of ServoSpec
         Each finger's servo (default :data:`~graspilc.hands.servo.HAND_SERVOS`: the
         MG995-class thumb, SG90 fingers); their datasheet figures are written into the
