@@ -1,0 +1,138 @@
+"""The analog hobby servo against the idealised one: identification, holding, dither.
+
+Run ``.venv/bin/python benchmarks/bench_servo.py [--seeds 0,1,2] [--json FILE]`` (about
+seven minutes on one core). A measurement, not a test: nothing here asserts on a number.
+
+Three measurements on the MuJoCo hand, each for both servo models
+(:data:`graspilc.hands.mujoco.SERVO_MODELS`):
+
+1. The paper's identification experiment (thumb on the spool, :func:`graspilc.calibrate.
+   calibrate`) on seeds 0-3: DC gain and time constant over the paper's, and the fit.
+2. Holding: the thumb pressed 0.5-5.5 degrees past contact on the spool, 20 periods each
+   after 10 of settling, with and without the board's dither: the force per degree of
+   command, the servo's torque per radian of position error (the band's tension times
+   the horn radius over command minus horn angle), and the pad's force over the band's.
+3. The dither: the default campaign (5 runs) on every object, its converged error and
+   its floor (40 replays, :func:`graspilc.floor.campaign_floor`), per dither scale
+   (times the board's ``DITHER_COUNTS``) and seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common import temporary_campaign
+from graspilc import campaign, loop
+from graspilc.calibrate import calibrate
+from graspilc.config import CampaignConfig
+from graspilc.floor import campaign_floor
+from graspilc.hands.mujoco import DITHER_DEG, FSR_NOISE_STD_N, MujocoHand
+
+HORN_M = 0.012
+"""The thumb's horn radius (``assets/ifrh.xml``, ``thumb_cable``'s servo coefficient)."""
+
+DITHER_CASES = (("analog", 0.0), ("analog", 0.5), ("analog", 1.0), ("analog", 1.5))
+DITHER_CASES += (("ideal", 0.0), ("ideal", 1.0))
+
+
+def identification(servo: str, seeds: range) -> list[dict[str, float]]:
+    """Each seed's identified DC gain and time constant over the paper's, and fit %."""
+    out = []
+    for seed in seeds:
+        cal = calibrate(seed=seed, servo=servo)
+        out.append(
+            {
+                "gain_ratio": cal.dc_gain_n_per_deg / cal.paper_dc_gain_n_per_deg,
+                "tau_ratio": cal.time_constant_s / cal.paper_time_constant_s,
+                "fit_percent": cal.fit_percent,
+            }
+        )
+    return out
+
+
+def holding(servo: str, dither: bool) -> dict[str, Any]:
+    """The thumb held on the spool at steady commands past contact."""
+    hand = MujocoHand("spool", seed=0, servo=servo, dither_deg=DITHER_DEG if dither else 0.0)
+    contact, _ = loop.approach(hand, [0], 0.2, 10.0, hand.reset(0))
+    rows = []
+    for past in np.arange(0.5, 5.51, 0.5):
+        command = np.zeros(5)
+        command[0] = contact[0] + past
+        held = []
+        for k in range(30):
+            hand.step(command)
+            if k >= 10:
+                t = hand.cable_tension_n()[0]
+                held.append((hand.servo_angle_deg()[0], t, hand.true_force_n()[0]))
+        horn, tension, force = np.mean(held, axis=0)
+        rows.append((past, command[0] - horn, tension, force))
+    r = np.array(rows)
+    return {
+        "force_per_deg": float(np.polyfit(r[:, 0], r[:, 3], 1)[0]),
+        "servo_nm_per_rad": float(np.polyfit(np.radians(r[:, 1]), HORN_M * r[:, 2], 1)[0]),
+        "pad_over_band": float(np.polyfit(r[:, 2], r[:, 3], 1)[0]),
+        "force_at_5p5_deg_n": float(r[-1, 3]),
+        "error_at_5p5_deg": float(r[-1, 1]),
+    }
+
+
+def dither_case(servo: str, scale: float, seed: int) -> dict[str, Any]:
+    """The default campaign (5 runs) on this servo and dither: converged and floor."""
+    dither = np.minimum(scale * np.asarray(DITHER_DEG), 2.0)
+
+    def hand(config: CampaignConfig, object_name: str) -> MujocoHand:
+        noise = FSR_NOISE_STD_N if config.noise_n is None else config.noise_n
+        return MujocoHand(
+            object_name, seed=config.seed, noise_std_n=noise, servo=servo, dither_deg=dither
+        )
+
+    config = CampaignConfig(seed=seed, runs=5)
+    out: dict[str, Any] = {}
+    with temporary_campaign(config, hand_factory=hand) as (store, cid, _):
+        summary = campaign.summary(store, cid)
+        for obj in config.objects:
+            thumb = summary["objects"][obj]["fingers"].get("thumb")
+            if not thumb or not thumb["iterations"]:
+                out[obj] = None
+                continue
+            floor = campaign_floor(store, cid, obj, 40, 0, hand_factory=hand)
+            f = floor["fingers"]["thumb"]["floor_n"]
+            out[obj] = {"converged_n": thumb["converged_n"], "floor_n": f}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", default="0,1,2", help="Seeds of the dither campaigns.")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"identification": {}, "holding": {}, "dither": {}}
+    for servo in ("analog", "ideal"):
+        out["identification"][servo] = ident = identification(servo, range(4))
+        print(servo, "identification:", json.dumps(ident), flush=True)
+        for dither in (False, True):
+            key = f"{servo}, dither {'on' if dither else 'off'}"
+            out["holding"][key] = held = holding(servo, dither)
+            print(key, "holding:", json.dumps(held), flush=True)
+    for servo, scale in DITHER_CASES:
+        for seed in seeds:
+            key = f"{servo}, dither x{scale:g}, seed {seed}"
+            out["dither"][key] = case = dither_case(servo, scale, seed)
+            print(key, json.dumps(case), flush=True)
+    out["seconds"] = time.perf_counter() - t0
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
