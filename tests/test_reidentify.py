@@ -242,9 +242,10 @@ def test_a_grasp_whose_force_is_constant_is_passed_over_not_lost(identified):
     """fit % of a constant force is undefined (a DataError): the grasp is neither fitted
     nor scores the fused model, and the run goes on."""
     track = reidentify.ModelTrack(identified.theta, 1, identified.dt, 2.0, 0.0)
+    stronger = 1.05 * identified.y  # grasps with 5 % more gain than the identified model's
     for j in range(2):
-        fit = reidentify.grasp_fit(track, identified.u, identified.y, 0.95)
-        track.observe(fit, identified.u, identified.y, j)
+        fit = reidentify.grasp_fit(track, identified.u, stronger, 0.95)
+        track.observe(fit, identified.u, stronger, j)
     assert track.ratio(track.fused) != 1.0  # so the fresh grasp is asked to confirm it
     flat = np.full(identified.y.size, 3.0)
     assert isinstance(reidentify.grasp_fit(track, identified.u, flat, 0.95), str)

@@ -210,6 +210,22 @@ def test_output_error_fit_is_unbiased_by_a_contact_offset_and_sensor_noise(seed)
     assert validation_fit_percent(rls, u2, y2) < validation_fit_percent(oe, u2, y2)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_output_error_fit_is_a_minimum_of_the_simulated_error(seed):
+    """The search's Jacobian is the analytic one (variable projection): where it stops, no
+    step of a pole coefficient with the numerator held (offset and initial state refitted:
+    validation_fit_percent) explains the log better."""
+    u, y = contact_log(seed)
+    oe = fit_oe(u, y, 2, 2, 1, DT)
+    best = validation_fit_percent(oe, u, y)
+    for i in range(2):
+        for step in (-1e-3, 1e-3, -1e-2, 1e-2):
+            theta = oe.theta.copy()
+            theta[i] += step
+            moved = ArxModel(2, 2, 1, DT, theta)
+            assert validation_fit_percent(moved, u, y) < best + 1e-9
+
+
 def test_output_error_covariance_matches_the_spread_over_seeds():
     thetas, stds = [], []
     for seed in range(12):

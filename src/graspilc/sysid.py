@@ -26,7 +26,7 @@ import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import control
 import numpy as np
@@ -348,17 +348,16 @@ def _oe_columns(u: Array, den: Array, nb: int, nk: int, lag: int) -> Array:
     mid-motion, with a state the approach left), and the last column the offset.
     """
     n = u.size
-    cols = []
+    inputs = np.zeros((n, nb + lag + 1))
     for j in range(nb):
-        v = np.zeros(n)
-        v[lag:] = u[lag - nk - j : n - nk - j]
-        cols.append(scipy.signal.lfilter([1.0], den, v))
+        inputs[lag:, j] = u[lag - nk - j : n - nk - j]
     for i in range(lag):
-        g = np.zeros(n)
-        g[:lag] = np.convolve(den, np.eye(lag)[i])[:lag]
-        cols.append(scipy.signal.lfilter([1.0], den, g))
-    cols.append(np.ones(n))
-    return np.column_stack(cols)
+        inputs[:lag, nb + i] = np.convolve(den, np.eye(lag)[i])[:lag]
+    # one filter call for every column (the same arithmetic column by column); the offset
+    # column stays ones
+    inputs[:, :-1] = scipy.signal.lfilter([1.0], den, inputs[:, :-1], axis=0)
+    inputs[:, -1] = 1.0
+    return inputs
 
 
 ZERO_TEST = 6.63
@@ -368,9 +367,13 @@ outside ``max_zero`` must explain the log before :func:`fit_oe` keeps it there."
 
 def _oe_solve(
     u: Array, y: Array, den: Array, nb: int, nk: int, lag: int, max_zero: float | None = None
-) -> tuple[Array, Array]:
+) -> tuple[Array, Array, Array]:
+    """The linear parameters' least squares for one denominator: ``(beta, yhat, basis)``,
+    ``basis`` the columns ``yhat`` is the projection of ``y`` on (two tied into one on
+    the zero's boundary)."""
     cols = _oe_columns(u, den, nb, nk, lag)
     beta = np.asarray(np.linalg.lstsq(cols, y, rcond=None)[0], dtype=float)
+    basis = cols
     if max_zero is not None and nb == 2 and abs(beta[1]) > max_zero * abs(beta[0]):
         # The zero -b2/b1 lies beyond max_zero: the best fit with it inside is on the
         # boundary, b2 = ±max_zero b1 (a convex problem in b for this denominator).
@@ -380,10 +383,37 @@ def _oe_solve(
             x = np.asarray(np.linalg.lstsq(tied, y, rcond=None)[0], dtype=float)
             r = y - tied @ x
             if best is None or r @ r < best[0]:
-                best = (float(r @ r), np.concatenate([[x[0], ratio * x[0]], x[1:]]))
+                best = (float(r @ r), np.concatenate([[x[0], ratio * x[0]], x[1:]]), tied)
         assert best is not None
-        beta = best[1]
-    return beta, np.asarray(cols @ beta, dtype=float)
+        beta, basis = best[1], best[2]
+    return beta, np.asarray(cols @ beta, dtype=float), basis
+
+
+def _oe_sensitivity(y0: Array, den: Array, lag: int) -> Array:
+    """``d yhat / d a_i`` (i = 1 .. na) with the linear parameters held: the simulated
+    output without offset, delayed i samples and filtered by -1/A, from sample ``lag`` on
+    (the first ``lag`` samples are parameters of their own)."""
+    na, n = den.size - 1, y0.size
+    w = np.zeros((n, na))
+    for i in range(1, na + 1):
+        w[lag:, i - 1] = -y0[lag - i : n - i]
+    return np.asarray(scipy.signal.lfilter([1.0], den, w, axis=0), dtype=float)
+
+
+def _step_up_jacobian(k: Array) -> Array:
+    """``d [a1 .. a_n] / d k`` of :func:`_step_up`: ``[1 + k2, k1; 0, 1]`` for two
+    coefficients (``a = [1, k1 (1 + k2), k2]``); beyond, a central difference, exact at any
+    width because the polynomial is affine in each ``k_m`` alone."""
+    if k.size == 1:
+        return np.ones((1, 1))
+    if k.size == 2:
+        return np.array([[1.0 + k[1], k[0]], [0.0, 1.0]])
+    cols = []
+    for m in range(k.size):
+        e = np.zeros(k.size)
+        e[m] = 0.5
+        cols.append(_step_up(k + e)[1:] - _step_up(k - e)[1:])
+    return np.column_stack(cols)
 
 
 def fit_oe(
@@ -449,13 +479,35 @@ def fit_oe(
         starts += [np.real(np.poly(np.full(na, p))) for p in OE_STARTS]
 
     def search(bound: float | None) -> scipy.optimize.OptimizeResult:
+        last: dict[str, Any] = {}
+
+        def solved(p: Array) -> dict[str, Any]:
+            if "p" not in last or not np.array_equal(last["p"], p):
+                den = _step_up(np.tanh(p))
+                beta, yhat, basis = _oe_solve(us, ys, den, nb, nk, lag, bound)
+                last.update(p=p.copy(), den=den, offset=beta[-1], yhat=yhat, basis=basis)
+            return last
+
         def residual(p: Array) -> Array:
-            return ys - _oe_solve(us, ys, _step_up(np.tanh(p)), nb, nk, lag, bound)[1]
+            return ys - solved(p)["yhat"]
+
+        def jacobian(p: Array) -> Array:
+            # Variable projection (Kaufman): the residual's derivative is the output's
+            # sensitivity to the poles with the part the linear parameters follow
+            # projected out.
+            s = solved(p)
+            sens = _oe_sensitivity(s["yhat"] - s["offset"], s["den"], lag)
+            q = np.linalg.qr(s["basis"])[0]
+            sens -= q @ (q.T @ sens)
+            k = np.tanh(p)
+            return np.asarray(-sens @ (_step_up_jacobian(k) * (1.0 - k**2)), dtype=float)
 
         best: scipy.optimize.OptimizeResult | None = None
         for den0 in starts:
             p0 = np.arctanh(np.clip(_step_down(den0), -0.999, 0.999))
-            r = scipy.optimize.least_squares(residual, p0, method="lm", xtol=1e-10, ftol=1e-12)
+            r = scipy.optimize.least_squares(
+                residual, p0, jac=jacobian, method="lm", xtol=1e-10, ftol=1e-12
+            )
             if best is None or r.cost < best.cost:
                 best = r
         assert best is not None
@@ -471,19 +523,12 @@ def fit_oe(
         if ys.size * np.log(max(inside.cost, 1e-300) / max(best.cost, 1e-300)) < ZERO_TEST:
             best, bound = inside, max_zero
     den = _step_up(np.tanh(best.x))
-    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag, bound)
+    beta, yhat = _oe_solve(us, ys, den, nb, nk, lag, bound)[:2]
     theta = np.concatenate([den[1:], beta[:nb]])
     offset = float(beta[-1])
-    # Jacobian of the simulated response in (a, b, initial state, offset): d ŷ / d a_i is
-    # the simulated output without offset, delayed i samples and filtered by -1/A (from
-    # sample lag on: the first lag samples are parameters of their own)
-    y0 = yhat - offset
-    jac_a = []
-    for i in range(1, na + 1):
-        w = np.zeros(ys.size)
-        w[lag:] = -y0[lag - i : ys.size - i]
-        jac_a.append(scipy.signal.lfilter([1.0], den, w))
-    jac = np.column_stack([*jac_a, _oe_columns(us, den, nb, nk, lag)])
+    # Jacobian of the simulated response in (a, b, initial state, offset)
+    sens = _oe_sensitivity(yhat - offset, den, lag)
+    jac = np.column_stack([sens, _oe_columns(us, den, nb, nk, lag)])
     resid = ys - yhat
     dof = max(ys.size - jac.shape[1], 1)
     cov = float(resid @ resid) / dof * np.linalg.pinv(jac.T @ jac)
