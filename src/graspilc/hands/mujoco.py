@@ -217,6 +217,14 @@ class MujocoHand(Hand):
         self._drive = np.zeros(len(FINGERS))  # its sign
         self.dither_deg = dither.copy()
         self.frame_sync = bool(frame_sync)
+        # The frames of a synced period, each (physics step it starts at, dither sign):
+        # the board restarts them at every tick, so every period has the same ones.
+        starts = np.ceil(np.arange(8) * SERVO_FRAME_S / m.opt.timestep - 1e-9).astype(int)
+        self._synced_frames = tuple(
+            (int(at), 1.0 if f % 2 == 0 else -1.0)
+            for f, at in enumerate(starts)
+            if at < substeps
+        )
         self._substep = 0  # physics steps since reset: the servo frame clock
         self._frame = 0  # frames started since reset (the dither's sign alternates)
         self._command = np.full(self.n_fingers, self.limits.open_deg)
@@ -311,10 +319,13 @@ class MujocoHand(Hand):
     def _run_frames(self, command: Array) -> None:
         """One control period of physics with the board's pulses: the command plus the
         dither, +, -, + on the frames of the period (``firmware/graspilc_hand.ino``)."""
-        h = self.model.opt.timestep
         if self.frame_sync:
-            self._substep = self._frame = 0
-        frames: dict[int, Array] = {}
+            frames = {at: command + sign * self.dither_deg for at, sign in self._synced_frames}
+            self._advance(frames)
+            self._substep, self._frame = self.substeps, len(frames)
+            return
+        h = self.model.opt.timestep
+        frames = {}
         while (at := int(np.ceil(self._frame * SERVO_FRAME_S / h - 1e-9)) - self._substep) < (
             self.substeps
         ):
@@ -379,8 +390,7 @@ class MujocoHand(Hand):
                 self._drive = np.sign(drive)
                 self._on_steps = np.abs(drive) * frame_steps
             elif pulse is not None:
-                moved = np.abs(pulse - self._target) >= self._deadband
-                self._target = np.where(moved, pulse, self._target)
+                np.copyto(self._target, pulse, where=np.abs(pulse - self._target) >= self._deadband)
                 d.ctrl[self._ideal] = np.radians(self._target)
             if self.servo != "analog":  # the set point holds until the next frame
                 mujoco.mj_step(m, d, nstep=end - k)
