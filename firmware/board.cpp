@@ -9,8 +9,10 @@ bool is_newer(uint16_t seq, uint16_t last) {
 }
 }  // namespace
 
-Board::Board(WriteFn write, int16_t hard_min_cdeg, int16_t hard_max_cdeg)
+Board::Board(WriteFn write, int16_t hard_min_cdeg, int16_t hard_max_cdeg,
+             const uint8_t boot_dither[N_FINGERS])
     : write_(write), hard_min_(hard_min_cdeg), hard_max_(hard_max_cdeg) {
+  for (uint8_t i = 0; i < N_FINGERS; ++i) boot_dither_[i] = boot_dither[i];
   begin();
 }
 
@@ -21,6 +23,7 @@ void Board::begin() {
   config_.min_cdeg = hard_min_;
   config_.max_cdeg = hard_max_;
   config_.open_cdeg = hard_min_;
+  for (uint8_t i = 0; i < N_FINGERS; ++i) dither_[i] = boot_dither_[i];
   rx_len_ = 0;
   rx_overflow_ = false;
   rx_errors_ = 0;
@@ -82,6 +85,9 @@ void Board::process() {
     case MSG_COMMAND:
       expected = BODY_COMMAND;
       break;
+    case MSG_DITHER:
+      expected = BODY_DITHER;
+      break;
   }
   if (version != PROTOCOL_VERSION || body_len != expected) {
     reject(CODE_BAD_MESSAGE, (uint16_t)((uint16_t)type << 8 | version));
@@ -139,6 +145,21 @@ void Board::dispatch(uint8_t type, uint16_t seq, const uint8_t* body) {
       uint8_t b[BODY_ACK];
       put_u16(b, seq);
       b[2] = MSG_RELEASE;
+      send(MSG_ACK, b, BODY_ACK);
+      break;
+    }
+    case MSG_DITHER: {
+      for (uint8_t i = 0; i < N_FINGERS; ++i) {
+        if (body[i] > MAX_DITHER_COUNTS) {
+          fault(CODE_BAD_DITHER, i);
+          return;
+        }
+      }
+      for (uint8_t i = 0; i < N_FINGERS; ++i) dither_[i] = body[i];
+      servo_changed_ = true;  // the pulse generator takes the new dither with the positions
+      uint8_t b[BODY_ACK];
+      put_u16(b, seq);
+      b[2] = MSG_DITHER;
       send(MSG_ACK, b, BODY_ACK);
       break;
     }

@@ -17,9 +17,11 @@ const uint32_t MAX_PERIOD_US = 1000000;
 
 class Board {
  public:
-  Board(WriteFn write, int16_t hard_min_cdeg, int16_t hard_max_cdeg);
+  // boot_dither: each finger's pulse dither at boot (Timer1 counts of 0.5 us; pins.h).
+  Board(WriteFn write, int16_t hard_min_cdeg, int16_t hard_max_cdeg,
+        const uint8_t boot_dither[N_FINGERS]);
 
-  // Boot state: default configuration, every finger open, disarmed until RESET.
+  // Boot state: default configuration and dither, every finger open, disarmed until RESET.
   void begin();
   // Tells the host the board has (re)started, e.g. after its hardware watchdog fired: its
   // configuration and the trial are gone. reset_cause: the AVR's MCUSR at boot.
@@ -40,6 +42,8 @@ class Board {
   bool take_servo_change();
 
   const int16_t* servo_cdeg() const { return applied_; }
+  // The pulse dither of each finger (Timer1 counts of 0.5 us): +, -, + on a tick's frames.
+  const uint8_t* dither_counts() const { return dither_; }
   const Config& config() const { return config_; }
   bool armed() const { return armed_; }
   bool latched() const { return latched_; }
@@ -59,6 +63,8 @@ class Board {
   WriteFn write_;
   const int16_t hard_min_;
   const int16_t hard_max_;
+  uint8_t boot_dither_[N_FINGERS];
+  uint8_t dither_[N_FINGERS];
   Config config_;
   uint8_t rx_[MAX_ENCODED];
   uint8_t rx_len_;

@@ -11,7 +11,7 @@ namespace {
 
 void write_serial(const uint8_t* data, uint8_t len) { Serial.write(data, len); }
 
-gp::Board board(write_serial, HARD_MIN_CDEG, HARD_MAX_CDEG);
+gp::Board board(write_serial, HARD_MIN_CDEG, HARD_MAX_CDEG, DITHER_COUNTS);
 
 // Servo pulses, one finger after the other in a 20 ms frame, timed by Timer1 at
 // 0.5 us per count (prescaler 8 at 16 MHz), as the Arduino Servo library does, but with
@@ -25,15 +25,16 @@ const uint16_t EARLY_COUNTS = 40;  // 20 us: longer than any other interrupt of 
 // more per pulse centres the widths on pins.h (measured on simavr: tests/test_simavr.py).
 const uint16_t RISE_TRIM_COUNTS = 1;
 volatile uint16_t pulse_counts[gp::N_FINGERS];
+volatile uint8_t dither_counts[gp::N_FINGERS];  // the board's, copied with the positions
 volatile int8_t channel = -1;
 uint16_t edge;         // Timer1 count of the next edge
 uint16_t frame_start;  // Timer1 count at which the thumb's pulse of this frame rises
 volatile uint8_t* servo_port[gp::N_FINGERS];
 uint8_t servo_mask[gp::N_FINGERS];
 // Frames restart at every sample tick (20, 20 and 16.8 ms in a 56.8 ms period), so a
-// command takes effect at the same point of every period, and the dither's sign (+, -, +,
-// pins.h) restarts with them: the servo's response does not depend on a free-running
-// frame phase that differs from grasp to grasp.
+// command takes effect at the same point of every period, and the dither's sign (+, -, +;
+// its width from pins.h or DITHER) restarts with them: the servo's response does not
+// depend on a free-running frame phase that differs from grasp to grasp.
 const uint16_t SYNC_LEAD_COUNTS = 100;  // 50 us from the tick to the new frame
 volatile uint8_t frame_in_tick = 0;
 volatile bool sync_pending = false;
@@ -42,7 +43,10 @@ void write_servos() {
   const int16_t* cdeg = board.servo_cdeg();
   for (uint8_t i = 0; i < gp::N_FINGERS; ++i) {
     const uint16_t counts = (uint16_t)(2 * cdeg_to_us(i, cdeg[i]) + RISE_TRIM_COUNTS);
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { pulse_counts[i] = counts; }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+      pulse_counts[i] = counts;
+      dither_counts[i] = board.dither_counts()[i];
+    }
   }
 }
 
@@ -76,7 +80,7 @@ ISR(TIMER1_COMPA_vect) {
   *rise_port |= rise_mask;
   if (next < gp::N_FINGERS) {
     channel = next;
-    const uint16_t d = DITHER_COUNTS[next];
+    const uint16_t d = dither_counts[next];
     edge = at + ((frame_in_tick & 1) ? pulse_counts[next] - d : pulse_counts[next] + d);
   } else {  // rest of the 20 ms frame (or a new frame now, for a tick that came meanwhile)
     channel = -1;

@@ -18,12 +18,13 @@ const uint8_t FSR_PINS[gp::N_FINGERS] = {A0, A1, A2, A3, A4};
 const uint16_t SERVO_MIN_US[gp::N_FINGERS] = {544, 544, 544, 544, 544};
 const uint16_t SERVO_MAX_US[gp::N_FINGERS] = {2400, 2400, 2400, 2400, 2400};
 
-// Pulse dither per finger (Timer1 counts of 0.5 us): the servo frames of a sample period
-// add +, -, + this to every pulse. At the servo's dead band (5 us for the thumb's
+// Pulse dither per finger at boot (Timer1 counts of 0.5 us; the host may change it with
+// DITHER until the next boot): the servo frames of a sample period add +, -, + this to
+// every pulse. At the servo's dead band (5 us for the thumb's
 // MG995-class servo, 10 us for the SG90s) every frame moves the servo whatever the command
 // does, so its set point follows the command's average instead of sticking up to a dead
 // band away from it; at half the dead band a small command step can leave it stuck.
-const uint16_t DITHER_COUNTS[gp::N_FINGERS] = {10, 20, 20, 20, 20};
+const uint8_t DITHER_COUNTS[gp::N_FINGERS] = {10, 20, 20, 20, 20};
 
 // Hard servo range (centidegrees): CONFIGURE may narrow it, never widen it.
 const int16_t HARD_MIN_CDEG = 0;

@@ -12,7 +12,7 @@ namespace gp {
 
 const uint8_t PROTOCOL_VERSION = 1;
 const uint8_t FIRMWARE_MAJOR = 2;
-const uint8_t FIRMWARE_MINOR = 0;
+const uint8_t FIRMWARE_MINOR = 1;  // 1: DITHER
 const uint8_t FIRMWARE_PATCH = 0;
 const uint8_t N_FINGERS = 5;
 const uint8_t ADC_BITS = 10;
@@ -35,11 +35,13 @@ enum MsgType {
                          // fault latch, holds the hand open RESET_SETTLE_US, then arms
                          // and reports tick 0
   MSG_RELEASE = 0x05,    // host: empty; open every finger and disarm
+  MSG_DITHER = 0x06,     // host: 5 x u8 pulse dither (Timer1 counts of 0.5 us), answered
+                         // by ACK; until the next boot (pins.h's DITHER_COUNTS at boot)
   MSG_INFO = 0x81,       // board: protocol, fw major/minor/patch, fingers, adc bits, hard range
   MSG_CONFIG = 0x82,     // board: the accepted Config, echoed
   MSG_TELEMETRY = 0x83,  // board: one per tick
   MSG_FAULT = 0x84,      // board: code u8, detail u16
-  MSG_ACK = 0x85         // board: acked seq u16, acked type u8 (RELEASE)
+  MSG_ACK = 0x85         // board: acked seq u16, acked type u8 (RELEASE, DITHER)
 };
 
 const uint8_t BODY_CONFIG = 14;
@@ -49,6 +51,9 @@ const uint8_t BODY_INFO = 10;
 const uint8_t BODY_TELEMETRY = 58;
 const uint8_t BODY_FAULT = 3;
 const uint8_t BODY_ACK = 3;
+const uint8_t BODY_DITHER = 5;
+// Largest pulse dither DITHER accepts (counts of 0.5 us): 20 us, twice the SG90's dead band.
+const uint8_t MAX_DITHER_COUNTS = 40;
 
 // Telemetry fault bits: the values of graspilc.hands.base.Fault.
 enum FaultBit {
@@ -64,7 +69,8 @@ enum FaultCode {
   CODE_BAD_MESSAGE = 3,
   CODE_BAD_CONFIG = 4,  // detail: index of the first bad Config field
   CODE_STALE = 5,       // a COMMAND whose seq is not newer than the last one; detail: its seq
-  CODE_RESTARTED = 6    // sent once at boot; detail: the reset cause (MCUSR, 8 = watchdog)
+  CODE_RESTARTED = 6,   // sent once at boot; detail: the reset cause (MCUSR, 8 = watchdog)
+  CODE_BAD_DITHER = 7   // DITHER refused (above MAX_DITHER_COUNTS); detail: the finger
 };
 
 struct Config {

@@ -50,3 +50,23 @@ def test_command_line_reports_us_and_degrees() -> None:
     refused = runner.invoke(app, ["hand", "deadband"])
     assert refused.exit_code == 2
     assert "give either --port" in refused.stderr
+
+
+def test_through_a_board_the_dither_is_off_while_measuring_and_back_after() -> None:
+    # The board's twin with the MuJoCo hand behind it: hand deadband sets the board's dither
+    # to 0 (DITHER), so the force shows the band the model was built with, then restores the
+    # pin map's; with --dither it measures what the dither leaves.
+    from graspilc.hands.emulator import Emulator
+    from graspilc.hands.mujoco import DITHER_DEG
+
+    hand = MujocoHand("spool", seed=0, servo="ideal")
+    with Emulator(hand, watchdog_s=5.0) as emu:
+        args = ["hand", "deadband", "--port", emu.path, "--fingers", "thumb,index", "--json"]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        rows = json.loads(result.stdout)
+        assert_allclose([r["deadband_us"] for r in rows], [5.0, 10.0], rtol=0.2)
+        assert_allclose(hand.dither_deg, DITHER_DEG)  # the pin map's again
+        hidden = runner.invoke(app, [*args[:-1], "--fingers", "thumb", "--dither", "--json"])
+        assert hidden.exit_code == 0, hidden.output
+        assert json.loads(hidden.stdout)[0]["deadband_us"] < 0.3 * 5.0

@@ -130,15 +130,37 @@ def test_binary64_to_centidegrees_in_cpp(lib: ctypes.CDLL) -> None:
 
 def test_board_answers_hello_and_every_vector_frame_is_accepted(board: CBoard) -> None:
     board.receive(p.message(M.HELLO, 0))
-    assert board.messages() == [(M.INFO, (1, p.FIRMWARE_MAJOR, 0, 0, 5, 10, 0, 18000))]
+    info = (1, p.FIRMWARE_MAJOR, p.DITHER_MINOR, 0, 5, 10, 0, 18000)
+    assert board.messages() == [(M.INFO, info)]
     host_frames = [v for v in VECTORS["frames"] if M[v["type"]] < 0x80]
     for v in host_frames:
         board.receive(bytes.fromhex(v["frame"]))
-    # HELLO -> INFO, CONFIGURE -> CONFIG, RELEASE -> ACK; RESET answers with the next tick;
-    # the COMMAND's seq 0xFFFF comes before the boot's seq 0, so it is refused as stale.
+    # HELLO -> INFO, CONFIGURE -> CONFIG, RELEASE and DITHER -> ACK; RESET answers with the
+    # next tick; the COMMAND's seq 0xFFFF comes before the boot's seq 0, so it is refused as
+    # stale.
     assert [(t, f[0]) for t, f in board.messages()] == [
-        (M.INFO, 1), (M.CONFIG, 56_800), (M.FAULT, p.FaultCode.STALE), (M.ACK, 7)
+        (M.INFO, 1), (M.CONFIG, 56_800), (M.FAULT, p.FaultCode.STALE), (M.ACK, 7), (M.ACK, 9)
     ]  # fmt: skip
+
+
+def test_dither_is_set_until_the_next_boot_and_refused_above_20_us(board: CBoard) -> None:
+    def dither() -> list[int]:
+        out = (ctypes.c_uint8 * 5)()
+        board.lib.gl_dither(out)
+        return list(out)
+
+    assert dither() == [10, 20, 20, 20, 20]  # pins.h's DITHER_COUNTS at boot
+    board.receive(p.message(M.DITHER, 1, 0, 3, 40, 0, 7))
+    board.receive(p.message(M.DITHER, 2, 0, 0, 0, 41, 0))  # 20.5 us: refused, nothing set
+    assert board.messages() == [
+        (M.ACK, (1, M.DITHER)), (M.FAULT, (p.FaultCode.BAD_DITHER, 3))
+    ]  # fmt: skip
+    assert dither() == [0, 3, 40, 0, 7]
+    board.receive(p.message(M.RESET, 3, 0, 0))  # a trial keeps it
+    board.settle()
+    assert dither() == [0, 3, 40, 0, 7]
+    board.lib.gl_begin()  # a boot does not
+    assert dither() == [10, 20, 20, 20, 20]
 
 
 def test_damaged_frames_are_refused_and_reported(board: CBoard) -> None:
@@ -277,6 +299,8 @@ def test_python_twin_sends_the_same_bytes_as_the_firmware(board: CBoard) -> None
             script.append(p.message(M.RESET, seq, 0, 0))
         elif r < 0.8:
             script.append(p.message(M.RELEASE, seq))
+        elif r < 0.81:
+            script.append(p.message(M.DITHER, seq, *rng.integers(0, 44, 5)))
         elif r < 0.82:
             script.append(bytes(rng.integers(0, 256, int(rng.integers(1, 90)), dtype=np.uint8)))
         else:
@@ -289,6 +313,9 @@ def test_python_twin_sends_the_same_bytes_as_the_firmware(board: CBoard) -> None
             board.tick(counts)
             twin.tick(counts)
             assert board.servo() == twin.applied.tolist()
+            dither = (ctypes.c_uint8 * 5)()
+            board.lib.gl_dither(dither)
+            assert list(dither) == list(twin.dither_counts)
         else:
             board.receive(item)
             for byte in item:

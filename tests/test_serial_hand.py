@@ -80,7 +80,7 @@ def test_trials_through_the_emulator_equal_trials_on_the_backend_a_tick_late() -
     expected = [run_trial(direct, seed) for seed in (11, 12)]
     start = time.monotonic()
     with emulated_port(ToyHand()) as port, SerialHand(port, **FAST) as hand:
-        assert (hand.info.protocol, hand.info.firmware_text) == (1, "2.0.0")
+        assert (hand.info.protocol, hand.info.firmware_text) == (1, "2.1.0")
         got = [run_trial(hand, seed) for seed in (11, 12)]
         assert hand.trial_faults == Fault.NONE
     assert time.monotonic() - start < 5.0
@@ -225,7 +225,7 @@ def test_a_port_without_the_board_times_out() -> None:
 def test_cli_hand_check_prints_versions_and_forces(emulator: Emulator) -> None:
     result = CliRunner().invoke(app, ["hand", "check", "--port", emulator.path])
     assert result.exit_code == 0, result.output
-    assert "protocol 1, firmware 2.0.0" in result.output
+    assert "protocol 1, firmware 2.1.0" in result.output
     assert "0.000 0.000 0.000 0.000 0.000" in result.output
     assert "forces from the FSR datasheet's curve: no graspilc-calibration.json" in result.output
 
@@ -248,3 +248,22 @@ def test_the_campaign_lti_hand_through_the_emulator_is_bit_identical_a_tick_late
     for e, g in zip(expected, got, strict=True):
         assert_same(e, g)
     assert any(Fault.FORCE_LIMIT in r.faults for r in got[0])  # the reflex path was exercised
+
+
+def test_the_dither_is_set_on_the_board_and_bad_values_are_refused() -> None:
+    import dataclasses
+
+    with Emulator(ToyHand(), watchdog_s=5.0) as emu, SerialHand(emu.path, **FAST) as hand:
+        board = emu._board
+        assert board.dither_counts == (10, 20, 20, 20, 20)  # pins.h's at boot
+        hand.set_dither([0.0, 1.0, 2.5, 10.0, 20.0])
+        assert board.dither_counts == (0, 2, 5, 20, 40)
+        hand.set_dither(0)
+        assert board.dither_counts == (0,) * 5
+        for bad in (20.5, -1.0, 0.3):
+            with pytest.raises(HandError, match=r"0 to 20 us in steps of 0.5 us"):
+                hand.set_dither(bad)
+        assert board.dither_counts == (0,) * 5
+        hand.info = dataclasses.replace(hand.info, firmware=(2, 0, 0))
+        with pytest.raises(HandError, match=r"expected firmware 2.1 or later .* found 2.0.0"):
+            hand.set_dither(5.0)

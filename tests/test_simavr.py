@@ -440,9 +440,13 @@ def test_a_campaign_through_the_firmware_learns(elf: Path, tmp_path: Path) -> No
     assert norms[2] <= 0.5 * norms[0]
 
 
-def test_the_mujoco_hand_behind_the_chip_is_driven_by_the_firmwares_own_pulses(elf: Path) -> None:
+@pytest.mark.parametrize("dither_us", [None, [0.0, 2.5, 5.0, 10.0, 20.0]])
+def test_the_mujoco_hand_behind_the_chip_is_driven_by_the_firmwares_own_pulses(
+    elf: Path, dither_us: list[float] | None
+) -> None:
     """No re-dither: each period the MuJoCo servos read the three frames the chip emitted,
-    +, -, + DITHER_COUNTS around the command, 20 ms apart, when the chip sent them."""
+    +, -, + the dither around the command (DITHER_COUNTS, or what the host set with
+    DITHER), 20 ms apart, when the chip sent them."""
     from graspilc.hands.mujoco import MujocoHand
 
     class Recording(MujocoHand):
@@ -458,6 +462,8 @@ def test_the_mujoco_hand_behind_the_chip_is_driven_by_the_firmwares_own_pulses(e
     u = np.array([40.0, 30.0, 20.0, 50.0, 60.0])
     with FirmwareEmulator(hand, elf, speed=0) as fw, SerialHand(fw.port) as host:
         host.limits = SafetyLimits(max_slew_deg_per_s=1e6)
+        if dither_us is not None:
+            host.set_dither(dither_us)
         host.reset()
         for _ in range(6):
             host.step(u)
@@ -474,4 +480,5 @@ def test_the_mujoco_hand_behind_the_chip_is_driven_by_the_firmwares_own_pulses(e
         assert_allclose(np.diff(starts), 0.020, atol=1e-4)
         widths = np.array([CAL.min_us + f[1] * (CAL.max_us - CAL.min_us) / 180 for f in frames])
         sign = np.array([[1.0], [-1.0], [1.0]])
-        assert_allclose(widths, want_us + sign * CAL.dither_us, atol=1.0)
+        dither = CAL.dither_us if dither_us is None else np.array(dither_us)
+        assert_allclose(widths, want_us + sign * dither, atol=1.0)

@@ -16,7 +16,8 @@ void capture(const uint8_t* data, uint8_t len) {
   }
 }
 
-gp::Board board(capture, 0, 18000);
+const uint8_t boot_dither[gp::N_FINGERS] = {10, 20, 20, 20, 20};  // pins.h's
+gp::Board board(capture, 0, 18000, boot_dither);
 }  // namespace
 
 extern "C" {
@@ -48,6 +49,7 @@ size_t gl_take_tx(uint8_t* out, size_t cap) {
   return n;
 }
 void gl_servo(int16_t* out) { memcpy(out, board.servo_cdeg(), sizeof(int16_t) * gp::N_FINGERS); }
+void gl_dither(uint8_t* out) { memcpy(out, board.dither_counts(), gp::N_FINGERS); }
 int gl_armed() { return board.armed(); }
 int gl_latched() { return board.latched(); }
 int gl_settling() { return board.settling(); }

@@ -149,7 +149,10 @@ def hand_deadband(
     object_name: str = typer.Option("spool", "--object", help="Object, with --backend."),
     servo: str = typer.Option("analog", "--servo", help="Servo model, with --backend."),
     dither: bool = typer.Option(
-        False, "--dither/--no-dither", help="With --backend: the board's pulse dither on."
+        False,
+        "--dither/--no-dither",
+        help="Measure with the board's pulse dither on (by default a board's is set to 0 "
+        "while measuring and back to the pin map's after).",
     ),
     fingers: str = typer.Option(
         "thumb,index,middle,ring,little", "--fingers", help="Comma-separated fingers."
@@ -162,10 +165,12 @@ def hand_deadband(
 
     Closes the fingers on the object in the hand, then steps each command down and up
     in 1 us pulse increments, reversing after every move; the smallest reversing step
-    that changes the force is the dead band. A board dithers its pulses, which hides the
-    dead band: on a board the result is the dead band its dither leaves.
+    that changes the force is the dead band. The board's pulse dither hides the dead band,
+    so a board (firmware 2.1 or later) measures with it set to 0, then gets the pin map's
+    back; with --dither the result is the dead band the dither leaves.
     """
     from graspilc.deadband import measure_deadband
+    from graspilc.errors import HandError
     from graspilc.hands.base import Hand
 
     if (port is None) == (backend is None):
@@ -179,8 +184,20 @@ def hand_deadband(
         if port is not None:
             from graspilc.hands.calibration import default_calibration
             from graspilc.hands.serial import SerialHand
+            from graspilc.hands.servo import BOARD
 
-            hand = SerialHand(port, calibration=default_calibration())
+            board = SerialHand(port, calibration=default_calibration())
+            with board:
+                if dither:
+                    return measure_deadband(board, names, seed=seed, preload_deg=preload)
+                try:
+                    board.set_dither(0.0)
+                except HandError as exc:
+                    raise HandError(f"{exc}; or measure with --dither") from exc
+                try:
+                    return measure_deadband(board, names, seed=seed, preload_deg=preload)
+                finally:
+                    board.set_dither(BOARD.dither_us)
         else:
             from graspilc.hands.mujoco import DITHER_DEG, MujocoHand
 

@@ -8,7 +8,8 @@ the real board.
 Pacing is *lockstep*: the emulated sample clock ticks when a COMMAND (or RESET) arrives,
 not on wall time. RESET runs ``hand.reset()`` (the hand held open and the object placed:
 what the board's settle time after RESET stands for), each COMMAND runs one ``hand.step()``
-with the positions the board logic applied, RELEASE runs ``hand.release()``, and the
+with the positions the board logic applied, RELEASE runs ``hand.release()``, DITHER sets a
+backend's pulse dither where it models one (:class:`Dithered`), and the
 telemetry carries the backend's forces as ADC counts
 (:func:`graspilc.hands.fsr.force_to_counts`). The tick order is the board's: at a tick the
 FSRs are read *before* the command takes effect, so the telemetry answering COMMAND u_k
@@ -32,9 +33,10 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from types import TracebackType
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -43,6 +45,7 @@ from graspilc.errors import DataError, HandError, ProtocolError
 from graspilc.hands import protocol as p
 from graspilc.hands.base import Fault, Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, force_to_counts
+from graspilc.hands.servo import BOARD
 
 __all__ = [
     "M",
@@ -51,6 +54,7 @@ __all__ = [
     "FIRMWARE_VERSION",
     "BoardLogic",
     "BoardTiming",
+    "Dithered",
     "LinkFaults",
     "Emulator",
     "emulated_port",
@@ -59,8 +63,16 @@ __all__ = [
 M = p.MsgType
 MIN_PERIOD_US = 10_000
 MAX_PERIOD_US = 1_000_000
-FIRMWARE_VERSION = (p.FIRMWARE_MAJOR, 0, 0)
+FIRMWARE_VERSION = (p.FIRMWARE_MAJOR, p.DITHER_MINOR, 0)
 """Version the emulator reports; the firmware's is in ``firmware/protocol.h``."""
+
+
+@runtime_checkable
+class Dithered(Protocol):
+    """A backend that models the board's pulse dither (the MuJoCo hand): the emulator
+    gives it what DITHER set, in degrees of each servo."""
+
+    dither_deg: npt.NDArray[np.float64]
 
 
 class BoardLogic:
@@ -72,6 +84,9 @@ class BoardLogic:
         Called with every encoded frame (delimiter included) and its message type.
     hard_min_cdeg, hard_max_cdeg : int
         Hard servo range (centidegrees) that CONFIGURE may narrow but never widen.
+    boot_dither : sequence of int, optional
+        Each finger's pulse dither at boot (Timer1 counts of 0.5 us); default the pin
+        map's ``DITHER_COUNTS`` (:data:`~graspilc.hands.servo.BOARD`).
     """
 
     def __init__(
@@ -79,10 +94,13 @@ class BoardLogic:
         write: Callable[[bytes, p.MsgType], None],
         hard_min_cdeg: int = 0,
         hard_max_cdeg: int = 18_000,
+        boot_dither: Sequence[int] | None = None,
     ) -> None:
         self._write = write
         self.hard_min_cdeg = hard_min_cdeg
         self.hard_max_cdeg = hard_max_cdeg
+        counts = BOARD.dither_us * 2.0 if boot_dither is None else boot_dither
+        self.boot_dither = tuple(int(round(c)) for c in counts)
         self.begin()
 
     def begin(self) -> None:
@@ -91,6 +109,8 @@ class BoardLogic:
         self.config: tuple[int, ...] = (
             56_800, 10, 840, self.hard_min_cdeg, self.hard_max_cdeg, self.hard_min_cdeg
         )  # fmt: skip
+        self.dither_counts = self.boot_dither
+        """Each finger's pulse dither (Timer1 counts of 0.5 us), as DITHER set it."""
         self._rx = bytearray()
         self._rx_overflow = False
         self._rx_errors = 0
@@ -181,6 +201,14 @@ class BoardLogic:
         elif type_ is M.RELEASE:
             self._open_all()
             self._send(M.ACK, seq, int(M.RELEASE))
+        elif type_ is M.DITHER:
+            counts = p.BODIES[M.DITHER].unpack(body)
+            over = [i for i, c in enumerate(counts) if c > p.MAX_DITHER_COUNTS]
+            if over:
+                self._send(M.FAULT, int(p.FaultCode.BAD_DITHER), over[0])
+                return None
+            self.dither_counts = tuple(counts)
+            self._send(M.ACK, seq, int(M.DITHER))
         return type_
 
     def _configure(self, body: bytes) -> p.MsgType | None:
@@ -526,6 +554,8 @@ class Emulator:
             self._faults = int(reading.faults)
         elif accepted is M.RELEASE:
             self._release()
+        elif accepted is M.DITHER and isinstance(self.hand, Dithered):
+            self.hand.dither_deg = np.array(board.dither_counts) * 0.5 / BOARD.us_per_deg
 
     def _release(self) -> None:
         if self._ready:

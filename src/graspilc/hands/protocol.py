@@ -37,6 +37,8 @@ __all__ = [
     "CENTIDEG_PER_DEG",
     "MAX_PAYLOAD",
     "MAX_ENCODED",
+    "MAX_DITHER_COUNTS",
+    "DITHER_MINOR",
     "MsgType",
     "FaultCode",
     "CONFIG_BODY",
@@ -73,6 +75,10 @@ MAX_PAYLOAD = HEADER.size + 58 + CRC_LEN
 """Longest header + body + CRC (bytes); the telemetry body (58 bytes) is the longest."""
 MAX_ENCODED = MAX_PAYLOAD + 1
 """Longest COBS-encoded frame without its delimiter (bytes)."""
+MAX_DITHER_COUNTS = 40
+"""Largest pulse dither DITHER accepts (Timer1 counts of 0.5 us): 20 us."""
+DITHER_MINOR = 1
+"""The firmware's minor version from which it takes DITHER (2.1)."""
 
 
 class MsgType(enum.IntEnum):
@@ -83,6 +89,7 @@ class MsgType(enum.IntEnum):
     COMMAND = 0x03
     RESET = 0x04
     RELEASE = 0x05
+    DITHER = 0x06
     INFO = 0x81
     CONFIG = 0x82
     TELEMETRY = 0x83
@@ -99,6 +106,7 @@ class FaultCode(enum.IntEnum):
     BAD_CONFIG = 4  # CONFIGURE refused; detail is the index of the first bad field
     STALE = 5  # a COMMAND whose seq is not newer than the last accepted; detail is its seq
     RESTARTED = 6  # sent once at boot; detail is the AVR's reset cause (MCUSR: 8 = watchdog)
+    BAD_DITHER = 7  # DITHER refused (above MAX_DITHER_COUNTS); detail is the finger
 
 
 CONFIG_BODY = struct.Struct("<IHHhhh")
@@ -108,6 +116,7 @@ BODIES: dict[MsgType, struct.Struct] = {
     MsgType.COMMAND: struct.Struct("<5d"),
     MsgType.RESET: struct.Struct("<BQ"),
     MsgType.RELEASE: struct.Struct("<"),
+    MsgType.DITHER: struct.Struct("<5B"),
     MsgType.INFO: struct.Struct("<6Bhh"),
     MsgType.CONFIG: CONFIG_BODY,
     MsgType.TELEMETRY: struct.Struct("<IHBB5H5d"),

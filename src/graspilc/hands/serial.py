@@ -176,6 +176,7 @@ class SerialHand(Hand):
         self._armed = False  # reset() since the last confirmed release
         self._restarted = False  # the board rebooted since it was configured
         self._watchdog_periods = watchdog_periods
+        self._dither: tuple[int, ...] | None = None  # what set_dither set (counts of 0.5 us)
         try:
             self._port: serial.SerialBase | None = serial.serial_for_url(
                 port, baudrate=baud, timeout=POLL_S, write_timeout=self.frame_timeout_s
@@ -216,6 +217,8 @@ class SerialHand(Hand):
         try:
             if self._restarted:  # a rebooted board runs its defaults: configure it again
                 self._configure(self._watchdog_periods)
+                if self._dither is not None:
+                    self.set_dither(np.array(self._dither) / 2.0)
             port.reset_input_buffer()
             self._reader.clear()
             for attempt in range(self.max_missed_frames):
@@ -297,6 +300,58 @@ class SerialHand(Hand):
                     self._armed = False
                     return
         raise self._link_lost(f"the board did not acknowledge {self.max_missed_frames} RELEASE")
+
+    def set_dither(self, dither_us: npt.ArrayLike) -> None:
+        """Set the pulse dither the board adds to each finger's servo pulses.
+
+        The board's frames of a period carry +, -, + this around the command; it holds
+        until the board reboots (then the pin map's ``DITHER_COUNTS`` again), and a reboot
+        this host notices is answered by setting it again. 0 for plain pulses (what
+        ``graspilc hand deadband`` measures with; an analog servo learns better without
+        it: ``benchmarks/README.md``).
+
+        Parameters
+        ----------
+        dither_us : array_like
+            One value per finger, or one for all (us, 0 to 20 in steps of 0.5).
+
+        Raises
+        ------
+        HandError
+            If a value is out of range or not a multiple of 0.5 us, the firmware is older
+            than 2.1 (it has no DITHER), or the board does not acknowledge it.
+        """
+        us = np.broadcast_to(np.asarray(dither_us, dtype=float), (self.n_fingers,))
+        counts = 2.0 * us
+        limit = p.MAX_DITHER_COUNTS / 2
+        if not np.all((counts >= 0) & (counts <= p.MAX_DITHER_COUNTS) & (counts == counts.round())):
+            raise HandError(
+                f"expected a dither of 0 to {limit:g} us in steps of 0.5 us per finger, found "
+                f"{us.tolist()}"
+            )
+        if self.info.firmware[1] < p.DITHER_MINOR:
+            raise HandError(
+                f"expected firmware {p.FIRMWARE_MAJOR}.{p.DITHER_MINOR} or later on "
+                f"{self.port_name} to set the dither, found {self.info.firmware_text}; flash "
+                "the firmware of this graspilc version (make -C firmware upload), or set "
+                "DITHER_COUNTS in firmware/pins.h"
+            )
+        self._require_port()
+        fields = tuple(int(c) for c in counts)
+        for _ in range(self.max_missed_frames):
+            seq = self._send(M.DITHER, *fields)
+            deadline = time.monotonic() + self.frame_timeout_s
+            while (got := self._next(deadline)) is not None:
+                frame, echo = got
+                if frame.type == M.ACK and echo == (seq, int(M.DITHER)):
+                    self._dither = fields
+                    return
+                if frame.type == M.FAULT and echo[0] == p.FaultCode.BAD_DITHER:
+                    raise HandError(
+                        f"expected the board to accept a dither of {us.tolist()} us, found "
+                        f"finger {echo[1]}'s refused; give at most {limit:g} us"
+                    )
+        raise self._link_lost(f"the board did not acknowledge {self.max_missed_frames} DITHER")
 
     def close(self) -> None:
         """Release the hand (unless already released) and close the port.
