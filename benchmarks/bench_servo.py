@@ -9,9 +9,11 @@ Three measurements on the MuJoCo hand, each for both servo models
 1. The paper's identification experiment (thumb on the spool, :func:`graspilc.calibrate.
    calibrate`) on seeds 0-3: DC gain and time constant over the paper's, and the fit.
 2. Holding: the thumb pressed 0.5-5.5 degrees past contact on the spool, 20 periods each
-   after 10 of settling, with and without the board's dither: the force per degree of
-   command, the servo's torque per radian of position error (the band's tension times
-   the horn radius over command minus horn angle), and the pad's force over the band's.
+   after 10 of settling, per dither scale: the force per degree of command, the servo's
+   torque per radian of position error (the band's tension times the horn radius over
+   command minus horn angle), the pad's force over the band's, the horn's travel per
+   second (every physics step; the wear a dither costs) and the spread of the force from
+   period to period at a steady command (its hunting).
 3. The dither: the default campaign (5 runs) on every object, its converged error and
    its floor (40 replays, :func:`graspilc.floor.campaign_floor`), per dither scale
    (times the board's ``DITHER_COUNTS``) and seed.
@@ -20,12 +22,15 @@ Three measurements on the MuJoCo hand, each for both servo models
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from common import temporary_campaign
@@ -57,21 +62,45 @@ def identification(servo: str, seeds: range) -> list[dict[str, float]]:
     return out
 
 
-def holding(servo: str, dither: bool) -> dict[str, Any]:
+@contextlib.contextmanager
+def horn_track(hand: MujocoHand) -> Iterator[list[float]]:
+    """The thumb's horn angle after every physics step while inside (degrees)."""
+    angles: list[float] = []
+    real = mujoco.mj_step
+    qpos = hand.model.joint("thumb_servo").qposadr[0]
+
+    def stepped(m: mujoco.MjModel, d: mujoco.MjData, nstep: int = 1) -> None:
+        for _ in range(nstep):
+            real(m, d)
+            angles.append(float(np.degrees(d.qpos[qpos])))
+
+    mujoco.mj_step = stepped
+    try:
+        yield angles
+    finally:
+        mujoco.mj_step = real
+
+
+def holding(servo: str, scale: float) -> dict[str, Any]:
     """The thumb held on the spool at steady commands past contact."""
-    hand = MujocoHand("spool", seed=0, servo=servo, dither_deg=DITHER_DEG if dither else 0.0)
+    hand = MujocoHand("spool", seed=0, servo=servo, dither_deg=scale * np.asarray(DITHER_DEG))
     contact, _ = loop.approach(hand, [0], 0.2, 10.0, hand.reset(0))
-    rows = []
+    rows, travel, spread = [], [], []
     for past in np.arange(0.5, 5.51, 0.5):
         command = np.zeros(5)
         command[0] = contact[0] + past
-        held = []
-        for k in range(30):
+        for _ in range(10):
             hand.step(command)
-            if k >= 10:
+        held = []
+        with horn_track(hand) as angles:
+            for _ in range(20):
+                hand.step(command)
                 t = hand.cable_tension_n()[0]
                 held.append((hand.servo_angle_deg()[0], t, hand.true_force_n()[0]))
-        horn, tension, force = np.mean(held, axis=0)
+        travel.append(np.abs(np.diff(angles)).sum() / (20 * hand.period_s))
+        h = np.array(held)
+        spread.append(h[:, 2].std())
+        horn, tension, force = h.mean(axis=0)
         rows.append((past, command[0] - horn, tension, force))
     r = np.array(rows)
     return {
@@ -80,6 +109,8 @@ def holding(servo: str, dither: bool) -> dict[str, Any]:
         "pad_over_band": float(np.polyfit(r[:, 2], r[:, 3], 1)[0]),
         "force_at_5p5_deg_n": float(r[-1, 3]),
         "error_at_5p5_deg": float(r[-1, 1]),
+        "horn_travel_deg_per_s": float(np.mean(travel)),
+        "force_spread_n": float(np.mean(spread)),
     }
 
 
@@ -119,10 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     for servo in ("analog", "ideal"):
         out["identification"][servo] = ident = identification(servo, range(4))
         print(servo, "identification:", json.dumps(ident), flush=True)
-        for dither in (False, True):
-            key = f"{servo}, dither {'on' if dither else 'off'}"
-            out["holding"][key] = held = holding(servo, dither)
-            print(key, "holding:", json.dumps(held), flush=True)
+    for servo, scale in DITHER_CASES:
+        key = f"{servo}, dither x{scale:g}"
+        out["holding"][key] = held = holding(servo, scale)
+        print(key, "holding:", json.dumps(held), flush=True)
     for servo, scale in DITHER_CASES:
         for seed in seeds:
             key = f"{servo}, dither x{scale:g}, seed {seed}"
