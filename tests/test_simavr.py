@@ -482,3 +482,24 @@ def test_the_mujoco_hand_behind_the_chip_is_driven_by_the_firmwares_own_pulses(
         sign = np.array([[1.0], [-1.0], [1.0]])
         dither = CAL.dither_us if dither_us is None else np.array(dither_us)
         assert_allclose(widths, want_us + sign * dither, atol=1.0)
+
+
+def test_hand_deadband_through_the_chip_finds_the_modelled_band_with_the_dither_off(
+    elf: Path,
+) -> None:
+    """The firmware's own pulses, the host's DITHER 0: the MuJoCo servos' 5 / 10 us dead
+    band shows in the force; with the pin map's dither back it is hidden."""
+    from graspilc.deadband import measure_deadband
+    from graspilc.hands.mujoco import MujocoHand
+
+    hand = MujocoHand("spool", seed=0, servo="ideal")
+    with (
+        FirmwareEmulator(hand, elf, speed=0) as fw,
+        SerialHand(fw.port, frame_timeout_s=1.0) as host,
+    ):
+        host.set_dither(0.0)
+        plain = measure_deadband(host, ("thumb", "index"), reversals=2)
+        host.set_dither(CAL.dither_us)
+        dithered = measure_deadband(host, ("thumb",), reversals=2)
+    assert_allclose(plain.deadband_us, [5.0, 10.0], rtol=0.2)
+    assert dithered.deadband_us[0] < 0.3 * 5.0
