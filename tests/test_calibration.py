@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 from graspilc.cli import app
 from graspilc.errors import DataError
 from graspilc.hands.calibration import (
+    Calibration,
     WeightBench,
     calibrate,
     conductance_us,
@@ -126,6 +127,7 @@ def test_cli_calibrate_against_the_emulator_and_hand_check_uses_it(
         emulator.stdout.readline()  # "emulating the hand ... on"
         port = emulator.stdout.readline().strip()
         monkeypatch.chdir(tmp_path)
+        Calibration({}, deadband_us={"thumb": 4.0}).save()  # hand deadband's, kept below
         # The README's order: check the hand first; that reading moves no weight.
         first = runner.invoke(app, ["hand", "check", "--port", port])
         assert first.exit_code == 0, first.output
@@ -139,6 +141,7 @@ def test_cli_calibrate_against_the_emulator_and_hand_check_uses_it(
         assert "RMS residual" in result.stdout and "graspilc-calibration.json" in result.stdout
         cal = load_calibration(tmp_path / "graspilc-calibration.json")
         assert_allclose(cal.curves["thumb"].b, 1 / 1.15, rtol=0.02)
+        assert cal.deadband_us == {"thumb": 4.0}
         # The bench keeps the last weight, 9.81 N: hand check reads it through the curve.
         check = runner.invoke(app, ["hand", "check", "--port", port])
         assert check.exit_code == 0, check.output

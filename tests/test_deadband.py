@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
@@ -52,21 +54,37 @@ def test_command_line_reports_us_and_degrees() -> None:
     assert "give either --port" in refused.stderr
 
 
-def test_through_a_board_the_dither_is_off_while_measuring_and_back_after() -> None:
+def test_through_a_board_the_dither_is_off_while_measuring_and_stored_after(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # The board's twin with the MuJoCo hand behind it: hand deadband sets the board's dither
-    # to 0 (DITHER), so the force shows the band the model was built with, then restores the
-    # pin map's; with --dither it measures what the dither leaves.
+    # to 0 (DITHER), so the force shows the band the model was built with; the dead bands go
+    # into the calibration file, and from then on the board dithers by them (here at once,
+    # and on the next connection). With --dither it measures what the dither leaves.
+    from graspilc.hands.calibration import Calibration, load_calibration
     from graspilc.hands.emulator import Emulator
-    from graspilc.hands.mujoco import DITHER_DEG
+    from graspilc.hands.serial import SerialHand
+    from graspilc.hands.servo import BOARD
 
+    monkeypatch.chdir(tmp_path)
+    Calibration({}, deadband_us={"ring": 2.5}).save()  # measured before, on another day
     hand = MujocoHand("spool", seed=0, servo="ideal")
     with Emulator(hand, watchdog_s=5.0) as emu:
-        args = ["hand", "deadband", "--port", emu.path, "--fingers", "thumb,index", "--json"]
-        result = runner.invoke(app, args)
+        args = ["hand", "deadband", "--port", emu.path, "--fingers", "thumb,index"]
+        result = runner.invoke(app, [*args, "--json"])
         assert result.exit_code == 0, result.output
         rows = json.loads(result.stdout)
         assert_allclose([r["deadband_us"] for r in rows], [5.0, 10.0], rtol=0.2)
-        assert_allclose(hand.dither_deg, DITHER_DEG)  # the pin map's again
-        hidden = runner.invoke(app, [*args[:-1], "--fingers", "thumb", "--dither", "--json"])
+        stored = load_calibration(tmp_path / "graspilc-calibration.json").deadband_us
+        assert set(stored) == {"thumb", "index", "ring"} and stored["ring"] == 2.5
+        dither_us = [stored["thumb"], stored["index"], 10.0, 2.5, 10.0]
+        assert_allclose(np.array(emu._board.dither_counts) / 2, dither_us)
+        assert_allclose(hand.dither_deg, np.array(dither_us) / BOARD.us_per_deg)
+        hidden = runner.invoke(app, [*args[:4], "--fingers", "thumb", "--dither", "--json"])
         assert hidden.exit_code == 0, hidden.output
         assert json.loads(hidden.stdout)[0]["deadband_us"] < 0.3 * 5.0
+        emu._board.dither_counts = boot = (10, 20, 20, 20, 20)  # as after a reboot
+        cal = load_calibration(tmp_path / "graspilc-calibration.json")
+        with SerialHand(emu.path, calibration=cal):
+            assert emu._board.dither_counts != boot
+            assert_allclose(np.array(emu._board.dither_counts) / 2, dither_us)

@@ -6,6 +6,7 @@ puts a Python twin of the firmware, or the AVR build on simavr, on a pseudo-term
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -91,9 +92,13 @@ def hand_calibrate(
     b = 1 is conductance proportional to force). The file it writes is used by the serial
     backend (`graspilc run --backend serial`, `graspilc hand check`) from then on.
     """
+    import os
+    from pathlib import Path
+
     from rich.table import Table
 
-    from graspilc.hands.calibration import DEFAULT_CALIBRATION_PATH, calibrate
+    from graspilc.errors import DataError
+    from graspilc.hands.calibration import DEFAULT_CALIBRATION_PATH, calibrate, load_calibration
     from graspilc.hands.serial import SerialHand
 
     forces = floats(weights, "--weights")
@@ -105,9 +110,14 @@ def hand_calibrate(
         sys.stdin.readline()
 
     def job() -> Any:
+        path = Path(out or DEFAULT_CALIBRATION_PATH)
         with SerialHand(port) as hand:
             cal = calibrate(hand, place, forces, names, samples, source=port)
-        return cal, cal.save(out or DEFAULT_CALIBRATION_PATH)
+        try:  # the servos' dead bands stored there before stay with the new curves
+            bands = load_calibration(path).deadband_us if os.path.lexists(path) else {}
+        except DataError:
+            bands = {}
+        return cal, dataclasses.replace(cal, deadband_us=bands).save(path)
 
     cal, path = run_or_fail(job)
     if as_json:
@@ -166,8 +176,9 @@ def hand_deadband(
     Closes the fingers on the object in the hand, then steps each command down and up
     in 1 us pulse increments, reversing after every move; the smallest reversing step
     that changes the force is the dead band. The board's pulse dither hides the dead band,
-    so a board (firmware 2.1 or later) measures with it set to 0, then gets the pin map's
-    back; with --dither the result is the dead band the dither leaves.
+    so a board (firmware 2.1 or later) measures with it set to 0; the dead bands are stored
+    with the calibration (graspilc-calibration.json here), and the board dithers by them
+    from then on. With --dither the result is the dead band the dither leaves (not stored).
     """
     from graspilc.deadband import measure_deadband
     from graspilc.errors import HandError
@@ -179,14 +190,17 @@ def hand_deadband(
         fail(f"--backend: expected mujoco, found {backend!r}")
     names = tuple(f.strip() for f in fingers.split(",") if f.strip())
 
+    saved: list[Any] = []
+
     def job() -> Any:
         hand: Hand
         if port is not None:
-            from graspilc.hands.calibration import default_calibration
+            from graspilc.hands.calibration import Calibration, default_calibration
             from graspilc.hands.serial import SerialHand
             from graspilc.hands.servo import BOARD
 
-            board = SerialHand(port, calibration=default_calibration())
+            known = default_calibration()
+            board = SerialHand(port, calibration=known)
             with board:
                 if dither:
                     return measure_deadband(board, names, seed=seed, preload_deg=preload)
@@ -194,10 +208,20 @@ def hand_deadband(
                     board.set_dither(0.0)
                 except HandError as exc:
                     raise HandError(f"{exc}; or measure with --dither") from exc
+                stored = known or Calibration({})
                 try:
-                    return measure_deadband(board, names, seed=seed, preload_deg=preload)
-                finally:
-                    board.set_dither(BOARD.dither_us)
+                    result = measure_deadband(board, names, seed=seed, preload_deg=preload)
+                    measured = {
+                        f: float(us)
+                        for f, us in zip(result.fingers, result.deadband_us, strict=True)
+                        if math.isfinite(us)
+                    }
+                    bands = {**stored.deadband_us, **measured}
+                    stored = dataclasses.replace(stored, deadband_us=bands)
+                    saved.append(stored.save())
+                    return result
+                finally:  # the dither of the dead bands known now, the pin map's elsewhere
+                    board.set_dither(stored.dither_us(BOARD.dither_us))
         else:
             from graspilc.hands.mujoco import DITHER_DEG, MujocoHand
 
@@ -231,6 +255,11 @@ def hand_deadband(
         console.print(
             f"{row['finger']}: dead band {row['deadband_us']:.1f} us "
             f"({row['deadband_deg']:.3f} deg; reversing steps {steps} us)",
+            highlight=False,
+        )
+    if saved:
+        console.print(
+            f"stored in {saved[0]}: the board dithers by these dead bands from now on",
             highlight=False,
         )
 

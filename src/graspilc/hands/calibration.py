@@ -48,6 +48,7 @@ __all__ = [
     "DEFAULT_WEIGHTS_N",
     "SAMPLES_PER_WEIGHT",
     "FORMAT_VERSION",
+    "MAX_DEADBAND_US",
     "conductance_us",
     "Point",
     "FingerCurve",
@@ -191,7 +192,9 @@ def fit_curve(
 
 @dataclass(frozen=True)
 class Calibration:
-    """The calibration curves of a hand's fingertips (fingers left out use the datasheet)."""
+    """The calibration curves of a hand's fingertips (fingers left out use the datasheet),
+    and the servo dead bands ``graspilc hand deadband`` measured (us, by finger): the
+    pulse dither the board is given (:meth:`dither_us`)."""
 
     curves: Mapping[str, FingerCurve]
     spec: FsrSpec = DEFAULT_FSR
@@ -199,6 +202,16 @@ class Calibration:
     source: str = ""
     model: str = MODEL
     meta: Mapping[str, Any] = field(default_factory=dict)
+    deadband_us: Mapping[str, float] = field(default_factory=dict)
+
+    def dither_us(self, default_us: npt.ArrayLike) -> Array:
+        """Each finger's pulse dither (us): its measured dead band, to the board's 0.5 us
+        step and at most :data:`MAX_DEADBAND_US`, or ``default_us`` where none was."""
+        out = np.array(np.broadcast_to(np.asarray(default_us, dtype=float), len(FINGERS)))
+        for i, finger in enumerate(FINGERS):
+            if finger in self.deadband_us:
+                out[i] = min(round(2.0 * self.deadband_us[finger]) / 2.0, MAX_DEADBAND_US)
+        return out
 
     def force_n(self, counts: npt.ArrayLike) -> Array:
         """Forces (N) of a reading's counts, one per finger of :data:`FINGERS`."""
@@ -228,6 +241,7 @@ class Calibration:
                 }
                 for name, c in self.curves.items()
             },
+            "deadband_us": dict(self.deadband_us),
         }
 
     def save(self, path: str | Path = DEFAULT_CALIBRATION_PATH) -> Path:
@@ -288,13 +302,22 @@ def load_calibration(path: str | Path = DEFAULT_CALIBRATION_PATH) -> Calibration
                             linear)  # fmt: skip
         _check_reads(curve, spec, at)
         curves[name] = curve
+    bands = data.get("deadband_us", {})
+    if not isinstance(bands, dict) or not set(bands) <= set(FINGERS):
+        raise DataError(
+            f"{where}: deadband_us: expected a table by finger ({', '.join(FINGERS)}), found "
+            f"{bands!r}"
+        )
+    deadband = {f: _number(bands, f, f"{where}: deadband_us", 0.0, MAX_DEADBAND_US) for f in bands}
     text = {k: data.get(k, d) for k, d in (("created", ""), ("source", ""), ("model", MODEL))}
     meta = data.get("meta", {})
     if not all(isinstance(v, str) for v in text.values()) or not isinstance(meta, dict):
         raise DataError(f"{where}: expected created, source and model as text, meta a table")
-    return Calibration(curves, spec, text["created"], text["source"], text["model"], meta)
+    return Calibration(curves, spec, text["created"], text["source"], text["model"], meta, deadband)
 
 
+MAX_DEADBAND_US = 20.0
+"""Largest dead band stored (us): the largest dither the board takes."""
 CALIBRATION_LIMIT_BYTES = 1 << 20
 """Largest calibration file read (bytes); a real one is a few kilobytes."""
 MAX_POINTS = 1000

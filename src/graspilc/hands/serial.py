@@ -32,6 +32,7 @@ from graspilc.hands import protocol as p
 from graspilc.hands.base import SAMPLE_PERIOD_S, Fault, Hand, Reading, SafetyLimits
 from graspilc.hands.calibration import Calibration
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force, force_to_counts
+from graspilc.hands.servo import BOARD
 
 __all__ = [
     "M",
@@ -121,7 +122,8 @@ class SerialHand(Hand):
         Per-finger curves from ``graspilc hand calibrate``
         (:mod:`graspilc.hands.calibration`); they replace the datasheet's ``spec`` curve
         for the fingers they cover. The raw counts of the latest reading are in
-        :attr:`counts`.
+        :attr:`counts`. Where it holds the servos' dead bands (``graspilc hand
+        deadband``), the board dithers by them (:meth:`set_dither`).
     baud : int
         Serial speed (baud); the firmware uses 115200.
     frame_timeout_s : float, optional
@@ -189,6 +191,8 @@ class SerialHand(Hand):
         try:
             self.info = self._handshake(handshake_timeout_s)
             self._configure(watchdog_periods)
+            if calibration is not None and calibration.deadband_us:
+                self.set_dither(calibration.dither_us(BOARD.dither_us))
         except BaseException:
             self._close_port()
             raise
