@@ -148,7 +148,8 @@ def test_cli_calibrate_against_the_emulator_and_hand_check_uses_it(
         lines = check.stdout.splitlines()
         forces = lines[lines.index("thumb index middle ring little (N)") + 1]
         assert_allclose(float(forces.split()[0]), 9.81, atol=0.25)
-        assert lines[-1].startswith("forces from graspilc-calibration.json (made ")
+        assert lines[-2].startswith("forces from graspilc-calibration.json (made ")
+        assert lines[-1] == "servo pulse dither from the dead bands stored there: thumb 4 us"
     finally:
         emulator.terminate()
         emulator.wait(10)

@@ -83,6 +83,10 @@ def test_through_a_board_the_dither_is_off_while_measuring_and_stored_after(
         hidden = runner.invoke(app, [*args[:4], "--fingers", "thumb", "--dither", "--json"])
         assert hidden.exit_code == 0, hidden.output
         assert json.loads(hidden.stdout)[0]["deadband_us"] < 0.3 * 5.0
+        check = runner.invoke(app, ["hand", "check", "--port", emu.path])
+        assert check.exit_code == 0, check.output
+        assert "graspilc-calibration.json holds no force curves" in check.output
+        assert "servo pulse dither from the dead bands stored there: ring 2.5 us" in check.output
         emu._board.dither_counts = boot = (10, 20, 20, 20, 20)  # as after a reboot
         cal = load_calibration(tmp_path / "graspilc-calibration.json")
         with SerialHand(emu.path, calibration=cal):

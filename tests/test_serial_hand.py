@@ -227,7 +227,7 @@ def test_cli_hand_check_prints_versions_and_forces(emulator: Emulator) -> None:
     assert result.exit_code == 0, result.output
     assert "protocol 1, firmware 2.1.0" in result.output
     assert "0.000 0.000 0.000 0.000 0.000" in result.output
-    assert "forces from the FSR datasheet's curve: no graspilc-calibration.json" in result.output
+    assert "datasheet's curve: graspilc-calibration.json is not in" in result.output
 
 
 def test_cli_ports_runs() -> None:

@@ -51,10 +51,11 @@ def hand_check(
     )
     console.print(" ".join(FINGERS) + " (N)", highlight=False)
     console.print(" ".join(f"{f:.3f}" for f in result["force_n"]), highlight=False)
-    if calibration is None:
+    if calibration is None or not calibration.curves:
+        where = "holds no force curves" if calibration else "is not in this folder"
         console.print(
-            "forces from the FSR datasheet's curve: no graspilc-calibration.json in this "
-            f"folder (`graspilc hand calibrate --port {port}` writes one)",
+            f"forces from the FSR datasheet's curve: graspilc-calibration.json {where} "
+            f"(`graspilc hand calibrate --port {port}` writes them)",
             highlight=False,
             soft_wrap=True,
         )
@@ -63,6 +64,13 @@ def hand_check(
         console.print(
             f"forces from graspilc-calibration.json (made {made} on "
             f"{calibration.source or 'an unnamed port'})",
+            highlight=False,
+            soft_wrap=True,
+        )
+    if calibration is not None and calibration.deadband_us:
+        bands = ", ".join(f"{f} {us:g} us" for f, us in calibration.deadband_us.items())
+        console.print(
+            f"servo pulse dither from the dead bands stored there: {bands}",
             highlight=False,
             soft_wrap=True,
         )
