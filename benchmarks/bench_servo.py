@@ -16,7 +16,9 @@ Three measurements on the MuJoCo hand, each for both servo models
    period to period at a steady command (its hunting).
 3. The dither: the default campaign (5 runs) on every object, its converged error and
    its floor (40 replays, :func:`graspilc.floor.campaign_floor`), per dither scale
-   (times the board's ``DITHER_COUNTS``) and seed.
+   (times the board's ``DITHER_COUNTS``) and seed; and on the analog servo with the dither
+   at the thumb's dead band as :func:`graspilc.deadband.measure_deadband` finds it (what a
+   board does with a stored ``graspilc hand deadband``).
 """
 
 from __future__ import annotations
@@ -37,8 +39,10 @@ from common import temporary_campaign
 from graspilc import campaign, loop
 from graspilc.calibrate import calibrate
 from graspilc.config import CampaignConfig
+from graspilc.deadband import measure_deadband
 from graspilc.floor import campaign_floor
 from graspilc.hands.mujoco import DITHER_DEG, FSR_NOISE_STD_N, MujocoHand
+from graspilc.hands.servo import BOARD
 
 HORN_M = 0.012
 """The thumb's horn radius (``assets/ifrh.xml``, ``thumb_cable``'s servo coefficient)."""
@@ -139,6 +143,15 @@ def dither_case(servo: str, scale: float, seed: int) -> dict[str, Any]:
     return out
 
 
+def measured_case(seed: int) -> dict[str, Any]:
+    """The analog servo's thumb dead band as ``hand deadband`` measures it (dither off), and
+    the default campaign with the board dithering by it (as a stored calibration does)."""
+    hand = MujocoHand("spool", seed=seed, servo="analog", dither_deg=0.0)
+    thumb_us = float(measure_deadband(hand, ("thumb",), seed=seed).deadband_us[0])
+    thumb_dither_us = float(BOARD.dither_us[0])
+    return {"thumb_deadband_us": thumb_us} | dither_case("analog", thumb_us / thumb_dither_us, seed)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", default="0,1,2", help="Seeds of the dither campaigns.")
@@ -159,6 +172,12 @@ def main(argv: list[str] | None = None) -> int:
             key = f"{servo}, dither x{scale:g}, seed {seed}"
             out["dither"][key] = case = dither_case(servo, scale, seed)
             print(key, json.dumps(case), flush=True)
+    out["measured"] = {}
+    for seed in seeds:
+        out["measured"][f"seed {seed}"] = case = measured_case(seed)
+        print(
+            f"analog, dither at the measured dead band, seed {seed}", json.dumps(case), flush=True
+        )
     out["seconds"] = time.perf_counter() - t0
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
