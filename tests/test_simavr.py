@@ -503,3 +503,26 @@ def test_hand_deadband_through_the_chip_finds_the_modelled_band_with_the_dither_
         dithered = measure_deadband(host, ("thumb",), reversals=2)
     assert_allclose(plain.deadband_us, [5.0, 10.0], rtol=0.2)
     assert dithered.deadband_us[0] < 0.3 * 5.0
+
+
+def test_emulators_started_together_build_the_firmware_one_at_a_time(elf: Path) -> None:
+    """Five builds at once after a source changed (five `emulate --firmware` started
+    together): without the build lock two or three of five failed, linking an object file
+    another make was still writing."""
+    sources = [elf.parents[1] / "board.cpp", elf.parents[1] / "graspilc_hand.ino"]
+    for source in sources:
+        source.touch()
+    errors: list[BaseException] = []
+
+    def build() -> None:
+        try:
+            assert build_firmware().stat().st_size > 0
+        except BaseException as exc:  # collected for the assertion below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=build) for _ in range(5)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []

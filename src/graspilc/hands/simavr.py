@@ -21,7 +21,9 @@ firmware sees; the firmware's clock runs at ``speed`` times real time against th
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import math
+import os
 import shutil
 import subprocess
 import tempfile
@@ -71,9 +73,16 @@ def _make(directory: Path, *args: str) -> None:
             f"expected the firmware sources at {directory}, found nothing there; run from a "
             "graspilc checkout (the firmware is not part of the Python package)"
         )
-    done = subprocess.run(
-        ["make", "-s", "-C", str(directory), *args], capture_output=True, text=True, check=False
-    )
+    # One build at a time per directory: emulators started together would otherwise race
+    # on the same build files (one links an ELF another is still writing).
+    lock = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = subprocess.run(
+            ["make", "-s", "-C", str(directory), *args], capture_output=True, text=True, check=False
+        )
+    finally:
+        os.close(lock)  # closing releases the lock
     if done.returncode != 0:
         tail = (done.stderr or done.stdout).strip().splitlines()[-5:]
         raise HandError(
