@@ -25,7 +25,11 @@ const uint16_t EARLY_COUNTS = 40;  // 20 us: longer than any other interrupt of 
 // more per pulse centres the widths on pins.h (measured on simavr: tests/test_simavr.py).
 const uint16_t RISE_TRIM_COUNTS = 1;
 volatile uint16_t pulse_counts[gp::N_FINGERS];
-volatile uint8_t dither_counts[gp::N_FINGERS];  // the board's, copied with the positions
+// The board's dither, copied with the positions (inside an atomic block, so not volatile).
+// A plain uint16_t array, as the pin map's constant array was: with a volatile byte array
+// the compiled ISR made the thumb's pulses 0.2 us longer on average on simavr (0.34 against
+// 0.12 us over pins.h, per finger means), and the lti hand behind the chip learned worse.
+uint16_t dither_counts[gp::N_FINGERS];
 volatile int8_t channel = -1;
 uint16_t edge;         // Timer1 count of the next edge
 uint16_t frame_start;  // Timer1 count at which the thumb's pulse of this frame rises
