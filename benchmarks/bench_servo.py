@@ -44,9 +44,6 @@ from graspilc.floor import campaign_floor
 from graspilc.hands.mujoco import DITHER_DEG, FSR_NOISE_STD_N, MujocoHand
 from graspilc.hands.servo import BOARD
 
-HORN_M = 0.012
-"""The thumb's horn radius (``assets/ifrh.xml``, ``thumb_cable``'s servo coefficient)."""
-
 DITHER_CASES = (("analog", 0.0), ("analog", 0.5), ("analog", 1.0), ("analog", 1.5))
 DITHER_CASES += (("ideal", 0.0), ("ideal", 1.0))
 
@@ -89,6 +86,8 @@ def holding(servo: str, scale: float) -> dict[str, Any]:
     """The thumb held on the spool at steady commands past contact."""
     hand = MujocoHand("spool", seed=0, servo=servo, dither_deg=scale * np.asarray(DITHER_DEG))
     contact, _ = loop.approach(hand, [0], 0.2, 10.0, hand.reset(0))
+    m = hand.model  # the horn radius: the servo's coefficient in the thumb's band
+    horn_m = float(m.wrap_prm[m.tendon_adr[m.tendon("thumb_cable").id]])
     rows, travel, spread = [], [], []
     for past in np.arange(0.5, 5.51, 0.5):
         command = np.zeros(5)
@@ -109,7 +108,7 @@ def holding(servo: str, scale: float) -> dict[str, Any]:
     r = np.array(rows)
     return {
         "force_per_deg": float(np.polyfit(r[:, 0], r[:, 3], 1)[0]),
-        "servo_nm_per_rad": float(np.polyfit(np.radians(r[:, 1]), HORN_M * r[:, 2], 1)[0]),
+        "servo_nm_per_rad": float(np.polyfit(np.radians(r[:, 1]), horn_m * r[:, 2], 1)[0]),
         "pad_over_band": float(np.polyfit(r[:, 2], r[:, 3], 1)[0]),
         "force_at_5p5_deg_n": float(r[-1, 3]),
         "error_at_5p5_deg": float(r[-1, 1]),

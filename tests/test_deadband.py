@@ -43,7 +43,7 @@ def test_refuses_unknown_fingers_and_bad_steps() -> None:
 
 
 def test_command_line_reports_us_and_degrees() -> None:
-    args = ["hand", "deadband", "--backend", "mujoco", "--servo", "ideal", "--fingers", "thumb"]
+    args = ["hand", "deadband", "--backend", "mujoco", "--fingers", "thumb"]  # the ideal servo
     result = runner.invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.output
     (row,) = json.loads(result.stdout)

@@ -638,8 +638,8 @@ def spec(key: str, value: object) -> Callable[[dict], None]:
         (lambda d: d.__setitem__("meta", json.loads(nested(MAX_DEPTH + 1))), "nested"),
         (lambda d: d.__setitem__("deadband_us", {"pinky": 5.0}), "deadband_us: expected a"),
         (lambda d: d.__setitem__("deadband_us", [5.0]), "deadband_us: expected a"),
-        (lambda d: d.__setitem__("deadband_us", {"thumb": 25.0}), "thumb: expected 0..20"),
-        (lambda d: d.__setitem__("deadband_us", {"thumb": math.nan}), "thumb: expected 0..20"),
+        (lambda d: d.__setitem__("deadband_us", {"thumb": 45.0}), "thumb: expected 0..40"),
+        (lambda d: d.__setitem__("deadband_us", {"thumb": math.nan}), "thumb: expected 0..40"),
         (lambda d: d.__setitem__("deadband_us", {"thumb": "5"}), "thumb: expected a number"),
     ],
 )
@@ -655,11 +655,13 @@ def test_a_valid_calibration_reads_back_exactly(tmp_path: Path) -> None:
     path = calibration_file(tmp_path, lambda d: None)
     cal = load_calibration(path)
     assert cal.as_dict() == json.loads(path.read_text())
-    bands = calibration_file(tmp_path, lambda d: d.__setitem__("deadband_us", {"index": 7.2}))
+    measured = {"index": 7.2, "ring": 30.0}  # a dead band wider than the board's dither
+    bands = calibration_file(tmp_path, lambda d: d.__setitem__("deadband_us", measured))
     cal = load_calibration(bands)
-    assert cal.deadband_us == {"index": 7.2}
-    # the board's dither: the dead band to its 0.5 us step where measured, else the default
-    assert cal.dither_us(5.0).tolist() == [5.0, 7.0, 5.0, 5.0, 5.0]
+    assert cal.deadband_us == measured
+    # the board's dither: the dead band to its 0.5 us step where measured (at most 20 us,
+    # what DITHER takes), else the default
+    assert cal.dither_us(5.0).tolist() == [5.0, 7.0, 5.0, 20.0, 5.0]
     assert "deadband_us" not in json.loads(
         calibration_file(tmp_path, lambda d: d.pop("deadband_us")).read_text()
     )

@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from graspilc.errors import ConfigError, HandError
 from graspilc.hands.base import Hand
+from graspilc.hands.calibration import MAX_DEADBAND_US
 from graspilc.hands.servo import BOARD, ServoCalibration
 from graspilc.loop import approach
 from graspilc.objects import FINGERS
@@ -67,7 +68,7 @@ def measure_deadband(
     seed: int = 0,
     preload_deg: float = 1.0,
     step_us: float = 1.0,
-    max_step_us: float = 40.0,
+    max_step_us: float = MAX_DEADBAND_US,
     reversals: int = 4,
     hold_samples: int = 6,
     average_samples: int = 3,

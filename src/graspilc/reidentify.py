@@ -204,16 +204,14 @@ class ModelTrack:
         # well as the law's model does (a servo sticking in its dead band shows the grasps
         # a smaller gain than the staircase has: 0.4-0.9x on a servo with twice the dead
         # band, where designing for it made the spool's error up to 32 % worse)
-        steps = (
-            (MIN_FIT_PERCENT, MIN_FIT_PERCENT)
-            if self.staircase is None
-            else tuple(
-                sysid.validation_fit_percent(self._arx(th), *self.staircase) for th in (theta, law)
-            )
+        if not (fresh >= MIN_FIT_PERCENT and fresh > old):
+            return False
+        if self.staircase is None:
+            return True
+        mine, laws = (
+            sysid.validation_fit_percent(self._arx(th), *self.staircase) for th in (theta, law)
         )
-        return (
-            fresh >= MIN_FIT_PERCENT and fresh > old and steps[0] >= max(MIN_FIT_PERCENT, steps[1])
-        )
+        return mine >= max(MIN_FIT_PERCENT, laws)
 
     def _arx(self, theta: Array) -> sysid.ArxModel:
         return sysid.ArxModel(2, theta.size - 2, self.nk, self.dt, theta)

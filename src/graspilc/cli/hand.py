@@ -165,12 +165,14 @@ def hand_deadband(
         None, "--backend", help="mujoco: measure the simulated hand instead of a board."
     ),
     object_name: str = typer.Option("spool", "--object", help="Object, with --backend."),
-    servo: str = typer.Option("analog", "--servo", help="Servo model, with --backend."),
+    servo: str = typer.Option(
+        "ideal", "--servo", help="Servo model, with --backend: ideal or analog."
+    ),
     dither: bool = typer.Option(
         False,
         "--dither/--no-dither",
-        help="Measure with the board's pulse dither on (by default a board's is set to 0 "
-        "while measuring and back to the pin map's after).",
+        help="Measure with the pulse dither on (by default a board's is set to 0 while "
+        "measuring, and the dead bands found are stored; with it on, nothing is stored).",
     ),
     fingers: str = typer.Option(
         "thumb,index,middle,ring,little", "--fingers", help="Comma-separated fingers."
@@ -198,9 +200,8 @@ def hand_deadband(
         fail(f"--backend: expected mujoco, found {backend!r}")
     names = tuple(f.strip() for f in fingers.split(",") if f.strip())
 
-    saved: list[Any] = []
-
-    def job() -> Any:
+    def job() -> tuple[Any, Any]:
+        """The measurement, and where its dead bands were stored (None: not stored)."""
         hand: Hand
         if port is not None:
             from graspilc.hands.calibration import Calibration, default_calibration
@@ -211,7 +212,7 @@ def hand_deadband(
             board = SerialHand(port, calibration=known)
             with board:
                 if dither:
-                    return measure_deadband(board, names, seed=seed, preload_deg=preload)
+                    return measure_deadband(board, names, seed=seed, preload_deg=preload), None
                 try:
                     board.set_dither(0.0)
                 except HandError as exc:
@@ -226,8 +227,7 @@ def hand_deadband(
                     }
                     bands = {**stored.deadband_us, **measured}
                     stored = dataclasses.replace(stored, deadband_us=bands)
-                    saved.append(stored.save())
-                    return result
+                    return result, stored.save()
                 finally:  # the dither of the dead bands known now, the pin map's elsewhere
                     board.set_dither(stored.dither_us(BOARD.dither_us))
         else:
@@ -237,9 +237,9 @@ def hand_deadband(
                 object_name, seed=seed, servo=servo, dither_deg=DITHER_DEG if dither else 0.0
             )
         with hand:
-            return measure_deadband(hand, names, seed=seed, preload_deg=preload)
+            return measure_deadband(hand, names, seed=seed, preload_deg=preload), None
 
-    result = run_or_fail(job)
+    result, saved = run_or_fail(job)
     rows = [
         {
             "finger": f,
@@ -265,9 +265,9 @@ def hand_deadband(
             f"({row['deadband_deg']:.3f} deg; reversing steps {steps} us)",
             highlight=False,
         )
-    if saved:
+    if saved is not None:
         console.print(
-            f"stored in {saved[0]}: the board dithers by these dead bands from now on",
+            f"stored in {saved}: the board dithers by these dead bands from now on",
             highlight=False,
         )
 

@@ -40,6 +40,7 @@ from graspilc.atomicfile import written_atomically
 from graspilc.errors import DataError, HandError
 from graspilc.hands.base import FINGERS, Fault, Hand, Reading
 from graspilc.hands.fsr import DEFAULT_FSR, FsrSpec, counts_to_force
+from graspilc.hands.protocol import MAX_DITHER_COUNTS
 from graspilc.readfile import read_json
 
 __all__ = [
@@ -206,11 +207,14 @@ class Calibration:
 
     def dither_us(self, default_us: npt.ArrayLike) -> Array:
         """Each finger's pulse dither (us): its measured dead band, to the board's 0.5 us
-        step and at most :data:`MAX_DEADBAND_US`, or ``default_us`` where none was."""
+        step and at most the largest dither the board takes
+        (:data:`~graspilc.hands.protocol.MAX_DITHER_COUNTS`), or ``default_us`` where none
+        was."""
         out = np.array(np.broadcast_to(np.asarray(default_us, dtype=float), len(FINGERS)))
         for i, finger in enumerate(FINGERS):
             if finger in self.deadband_us:
-                out[i] = min(round(2.0 * self.deadband_us[finger]) / 2.0, MAX_DEADBAND_US)
+                counts = min(round(2.0 * self.deadband_us[finger]), MAX_DITHER_COUNTS)
+                out[i] = counts / 2.0
         return out
 
     def force_n(self, counts: npt.ArrayLike) -> Array:
@@ -316,8 +320,9 @@ def load_calibration(path: str | Path = DEFAULT_CALIBRATION_PATH) -> Calibration
     return Calibration(curves, spec, text["created"], text["source"], text["model"], meta, deadband)
 
 
-MAX_DEADBAND_US = 20.0
-"""Largest dead band stored (us): the largest dither the board takes."""
+MAX_DEADBAND_US = 40.0
+"""Largest dead band stored (us): the largest step ``graspilc hand deadband`` tries
+(:func:`graspilc.deadband.measure_deadband`); the dither it gives is capped lower."""
 CALIBRATION_LIMIT_BYTES = 1 << 20
 """Largest calibration file read (bytes); a real one is a few kilobytes."""
 MAX_POINTS = 1000

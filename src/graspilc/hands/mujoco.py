@@ -217,14 +217,8 @@ class MujocoHand(Hand):
         self._drive = np.zeros(len(FINGERS))  # its sign
         self.dither_deg = dither.copy()
         self.frame_sync = bool(frame_sync)
-        # The frames of a synced period, each (physics step it starts at, dither sign):
-        # the board restarts them at every tick, so every period has the same ones.
-        starts = np.ceil(np.arange(8) * SERVO_FRAME_S / m.opt.timestep - 1e-9).astype(int)
-        self._synced_frames = tuple(
-            (int(at), 1.0 if f % 2 == 0 else -1.0)
-            for f, at in enumerate(starts)
-            if at < substeps
-        )
+        # the board restarts its frames at every tick: every synced period has these
+        self._synced_frames = self._frames_from(0, 0)
         self._substep = 0  # physics steps since reset: the servo frame clock
         self._frame = 0  # frames started since reset (the dither's sign alternates)
         self._command = np.full(self.n_fingers, self.limits.open_deg)
@@ -320,20 +314,23 @@ class MujocoHand(Hand):
         """One control period of physics with the board's pulses: the command plus the
         dither, +, -, + on the frames of the period (``firmware/graspilc_hand.ino``)."""
         if self.frame_sync:
-            frames = {at: command + sign * self.dither_deg for at, sign in self._synced_frames}
-            self._advance(frames)
-            self._substep, self._frame = self.substeps, len(frames)
-            return
-        h = self.model.opt.timestep
-        frames = {}
-        while (at := int(np.ceil(self._frame * SERVO_FRAME_S / h - 1e-9)) - self._substep) < (
-            self.substeps
-        ):
-            sign = 1.0 if self._frame % 2 == 0 else -1.0
-            frames[max(at, 0)] = command + sign * self.dither_deg
-            self._frame += 1
-        self._advance(frames)
+            self._substep = self._frame = 0
+            schedule = self._synced_frames
+        else:
+            schedule = self._frames_from(self._frame, self._substep)
+        self._advance({at: command + sign * self.dither_deg for at, sign in schedule})
+        self._frame += len(schedule)
         self._substep += self.substeps
+
+    def _frames_from(self, frame: int, substep: int) -> tuple[tuple[int, float], ...]:
+        """The servo frames that start in the period from physics step ``substep`` on,
+        counting frames from ``frame``: each (step within the period, dither sign)."""
+        h = self.model.opt.timestep
+        out = []
+        while (at := int(np.ceil(frame * SERVO_FRAME_S / h - 1e-9)) - substep) < self.substeps:
+            out.append((max(at, 0), 1.0 if frame % 2 == 0 else -1.0))
+            frame += 1
+        return tuple(out)
 
     def step_pulses(self, frames: Sequence[tuple[float, npt.ArrayLike]]) -> Reading:
         """One period driven by given servo pulses instead of the board's dithered ones.

@@ -295,15 +295,33 @@ class SerialHand(Hand):
             If the board does not confirm within ``max_missed_frames`` attempts.
         """
         self._require_port()
+        self._acknowledged(M.RELEASE)
+        self._armed = False
+
+    def _acknowledged(
+        self, type_: p.MsgType, *fields: int, refused: p.FaultCode | None = None
+    ) -> None:
+        """Send ``type_`` until the board's ACK of it arrives (``max_missed_frames`` tries).
+
+        Raises
+        ------
+        HandError
+            The board answered FAULT ``refused`` (its detail in the message), or no ACK came.
+        """
         for _ in range(self.max_missed_frames):
-            seq = self._send(M.RELEASE)
+            seq = self._send(type_, *fields)
             deadline = time.monotonic() + self.frame_timeout_s
             while (got := self._next(deadline)) is not None:
-                frame, fields = got
-                if frame.type == M.ACK and fields[0] == seq:
-                    self._armed = False
+                frame, echo = got
+                if frame.type == M.ACK and echo == (seq, int(type_)):
                     return
-        raise self._link_lost(f"the board did not acknowledge {self.max_missed_frames} RELEASE")
+                if refused is not None and frame.type == M.FAULT and echo[0] == refused:
+                    raise HandError(
+                        f"the board refused {type_.name}: {refused.name}, detail {echo[1]}"
+                    )
+        raise self._link_lost(
+            f"the board did not acknowledge {self.max_missed_frames} {type_.name}"
+        )
 
     def set_dither(self, dither_us: npt.ArrayLike) -> None:
         """Set the pulse dither the board adds to each finger's servo pulses.
@@ -342,20 +360,13 @@ class SerialHand(Hand):
             )
         self._require_port()
         fields = tuple(int(c) for c in counts)
-        for _ in range(self.max_missed_frames):
-            seq = self._send(M.DITHER, *fields)
-            deadline = time.monotonic() + self.frame_timeout_s
-            while (got := self._next(deadline)) is not None:
-                frame, echo = got
-                if frame.type == M.ACK and echo == (seq, int(M.DITHER)):
-                    self._dither = fields
-                    return
-                if frame.type == M.FAULT and echo[0] == p.FaultCode.BAD_DITHER:
-                    raise HandError(
-                        f"expected the board to accept a dither of {us.tolist()} us, found "
-                        f"finger {echo[1]}'s refused; give at most {limit:g} us"
-                    )
-        raise self._link_lost(f"the board did not acknowledge {self.max_missed_frames} DITHER")
+        try:
+            self._acknowledged(M.DITHER, *fields, refused=p.FaultCode.BAD_DITHER)
+        except HandError as exc:
+            raise HandError(
+                f"expected the board to take a dither of {us.tolist()} us: {exc}"
+            ) from exc
+        self._dither = fields
 
     def close(self) -> None:
         """Release the hand (unless already released) and close the port.
