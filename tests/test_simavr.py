@@ -498,7 +498,9 @@ def test_hand_deadband_through_the_chip_finds_the_modelled_band_with_the_dither_
         SerialHand(fw.port, frame_timeout_s=1.0) as host,
     ):
         host.set_dither(0.0)
-        plain = measure_deadband(host, ("thumb", "index"), reversals=2)
+        # four reversals, their median: through the chip the index's first one sometimes
+        # reads twice the band (19-20 us in 2 of 3 tries, then 9-10 us), two read 14 us
+        plain = measure_deadband(host, ("thumb", "index"), reversals=4)
         host.set_dither(CAL.dither_us)
         dithered = measure_deadband(host, ("thumb",), reversals=2)
     assert_allclose(plain.deadband_us, [5.0, 10.0], rtol=0.2)
